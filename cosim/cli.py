@@ -1,0 +1,49 @@
+"""The `hcm` command line: one module per verb under `cosim.commands` (or `controller`), registered here explicitly.
+
+Each command module defines ``add_parser(subparsers)`` and ``main(args) -> int``. A :class:`BenchError` becomes one
+``error: ...`` line on stderr and its exit status; tracebacks only with ``--debug``.
+"""
+
+import argparse
+import importlib
+import sys
+
+from cosim.errors import BenchError
+
+# verb -> module; imported only when that verb runs, so `hcm run` never imports python-can unless the scene needs it.
+COMMANDS = {
+    "run": "cosim.commands.run",
+}
+
+
+def build_parser(verb=None):
+    parser = argparse.ArgumentParser(prog="hcm", description="HCM gripper co-simulation bench")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name, module in COMMANDS.items():
+        if verb is None or name == verb:
+            importlib.import_module(module).add_parser(sub)
+        else:
+            sub.add_parser(name)  # listed in --help; its module loads only when chosen
+    return parser
+
+
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else argv
+    verb = next((a for a in argv if not a.startswith("-")), None)
+    parser = build_parser(verb if verb in COMMANDS else None)
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except BenchError as exc:
+        if args.debug:
+            raise
+        print(f"error: {exc}", file=sys.stderr)
+        return exc.exit_status
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
