@@ -1,0 +1,87 @@
+"""Integrators for the plant's ODE ``dx/dt = f(t, x)``: an L-stable implicit fixed step, explicit RK4, and scipy.
+
+* ``sdirk2``: Alexander's two-stage, second-order, L-stable, stiffly accurate SDIRK method with a simplified Newton
+  iteration on the analytic Jacobian (one LU per step). A step whose Newton iteration does not converge is halved.
+* ``rk4``: the classical explicit method. Its real-axis stability limit is ``h |lambda| <= 2.785``; the plant estimates
+  the spectral radius from its Jacobian and refuses (or sub-steps) a step beyond it.
+* ``scipy``: ``solve_ivp`` (Radau, analytic Jacobian, tight tolerances): the adaptive reference.
+
+Norms are weighted by per-state scales (``atol + rtol |x|``) because the plant mixes pascals, kilograms and metres.
+"""
+
+import math
+
+import numpy as np
+from scipy.integrate import solve_ivp
+from scipy.linalg import lu_factor, lu_solve
+
+GAMMA = 1.0 - math.sqrt(2.0) / 2.0
+RK4_STABILITY = 2.785          # |h lambda| on the negative real axis
+METHODS = ("sdirk2", "rk4", "scipy")
+
+
+class ConvergenceError(ArithmeticError):
+    """Newton's iteration did not converge within the allowed iterations."""
+
+
+def weighted_norm(dx, x, atol, rtol):
+    return float(np.max(np.abs(dx) / (atol + rtol * np.abs(x))))
+
+
+def sdirk2_step(f, jac, t, x, h, atol, rtol, max_iter=10):
+    """One SDIRK2 step of size h from (t, x); returns (x_new, newton_iterations, error_estimate).
+
+    The error estimate is the weighted norm of ``h (1 - gamma) (k2 - k1)``, the difference to the embedded first-order
+    solution ``x + h k2``: an upper indicator of the local error.
+    """
+    J = jac(t, x)
+    lu = lu_factor(np.eye(len(x)) - GAMMA * h * J)
+    iters = 0
+
+    def stage(tc, base, k):
+        nonlocal iters
+        for _ in range(max_iter):
+            iters += 1
+            resid = f(tc, base + GAMMA * h * k) - k
+            dk = lu_solve(lu, resid)
+            k = k + dk
+            if not np.all(np.isfinite(k)):
+                raise ConvergenceError("non-finite stage")
+            if weighted_norm(GAMMA * h * dk, base, atol, rtol) < 1e-3:
+                return k
+        raise ConvergenceError(f"Newton did not converge in {max_iter} iterations at t={tc:.9g} s")
+
+    k0 = f(t, x)
+    k1 = stage(t + GAMMA * h, x, k0)
+    base2 = x + (1.0 - GAMMA) * h * k1
+    k2 = stage(t + h, base2, k1)
+    x_new = base2 + GAMMA * h * k2
+    err = weighted_norm(h * (1.0 - GAMMA) * (k2 - k1), x_new, atol, rtol)
+    return x_new, iters, err
+
+
+def rk4_step(f, t, x, h):
+    k1 = f(t, x)
+    k2 = f(t + 0.5 * h, x + 0.5 * h * k1)
+    k3 = f(t + 0.5 * h, x + 0.5 * h * k2)
+    k4 = f(t + h, x + h * k3)
+    return x + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+def spectral_radius(J):
+    """Largest eigenvalue magnitude of the Jacobian, 1/s."""
+    return float(np.max(np.abs(np.linalg.eigvals(J))))
+
+
+def rk4_largest_stable_step(J):
+    """Largest RK4 step that the linearisation J allows, s (inf for a Jacobian with no dynamics)."""
+    rho = spectral_radius(J)
+    return math.inf if rho == 0.0 else RK4_STABILITY / rho
+
+
+def scipy_advance(f, jac, t0, t1, x, rtol=1e-10, atol=None):
+    """Adaptive reference: solve_ivp (Radau with the analytic Jacobian) from t0 to t1."""
+    sol = solve_ivp(f, (t0, t1), x, method="Radau", jac=jac, rtol=rtol, atol=atol if atol is not None else 1e-12)
+    if not sol.success:
+        raise ConvergenceError(sol.message)
+    return sol.y[:, -1], sol.nfev
