@@ -1,0 +1,625 @@
+"""The bench controller: commands a valve-controller firmware over any python-can bus, by the DBC alone.
+
+Frames are encoded and decoded with cantools from ``firmware_py/hcm_gripper.dbc`` (the contract; nothing of
+``firmware_py`` is imported) and protected with AUTOSAR E2E profile 2 (:mod:`cantools.autosar.end_to_end`, data id
+from the DBC's ``E2EDataID`` attribute; the counter is ours to increment). The controller
+
+* sends ``HCM_Heartbeat`` at the DBC's cycle time so that the firmware's command watchdog stays fed,
+* sends an ``HCM_Command`` and repeats it (new counter, the request is idempotent) until the telemetry shows the
+  firmware acting on it, fails at once when the firmware flags ``CommandRefused`` or enters FAULT,
+* checks every received telemetry/status frame's CRC and counter; corrupt and replayed frames are counted and
+  dropped, a counter jump counts the frames lost,
+* keeps the latest telemetry as a :class:`Snapshot`, and writes the session to a :class:`SessionLog`.
+
+Time comes from a *clock*: :class:`WallClock` on hardware; the simulated rig (``cosim.rig.SimulatedRig``) provides
+the same two methods on simulated time, so the same controller code runs against both.
+"""
+
+import csv
+import dataclasses
+import json
+import math
+import os
+import pathlib
+import time
+
+import can
+import cantools
+from cantools.autosar import end_to_end
+
+from cosim.errors import ConfigError, InterfaceError
+
+DBC_PATH = pathlib.Path(__file__).resolve().parent.parent / "firmware_py" / "hcm_gripper.dbc"
+
+COMMAND, HEARTBEAT, TELEMETRY, STATUS = "HCM_Command", "HCM_Heartbeat", "HCM_Telemetry", "HCM_Status"
+COUNTER_MODULO = 16  # E2E profile 2: 4-bit counter
+
+PROGRESS_STATES = {"GRASP": ("INFLATING", "SNAPPED", "HOLDING"), "RELEASE": ("RELEASING", "OPEN")}
+"""States that show the firmware acting on a request (from the DBC's State choices and the firmware's state chart)."""
+
+MAX_CYCLES = 100_000
+"""Upper limit of ``cycle N``: above the paper's longest fatigue life (20 000 cycles, Fig. 4) with margin."""
+
+
+class BenchCommandError(InterfaceError):
+    """The firmware refused a command, went to FAULT, or did not reach the asked state in time."""
+
+    exit_status = 5
+
+
+@dataclasses.dataclass(frozen=True)
+class BenchParams:
+    """The bench controller's settings (SI units)."""
+
+    closing_target: float = 150e3
+    """Closing-chamber gauge pressure target sent with GRASP, Pa (paper IV.B: actuated at about 150 kPa)."""
+    release_target: float = 150e3
+    """Release-chamber gauge pressure target sent with RELEASE, Pa (assumed equal to the closing one)."""
+    mode: str = "BANG_BANG"
+    """Pressure control the firmware uses for the command: a choice of the DBC's ``Mode`` signal."""
+    ack_timeout: float = 0.05
+    """Wait this long for the telemetry to show a command taking effect before repeating it, s (5 telemetry cycles)."""
+    max_repeats: int = 3
+    """Repeats of an unacknowledged command before giving up."""
+    grasp_timeout: float = 2.0
+    """Longest wait from GRASP to HOLDING, s (assumed: 40x the 46 ms snap time of paper Fig. 3C)."""
+    release_timeout: float = 2.0
+    """Longest wait from RELEASE to OPEN, s (assumed as for the grasp)."""
+    telemetry_timeout: float = 0.5
+    """No valid telemetry frame for this long is an interface error, s (50 telemetry cycles)."""
+    min_cycle_rate: float = 0.01
+    """Lowest ``cycle`` rate, Hz (one cycle per 100 s)."""
+    max_cycle_rate: float = 5.0
+    """Highest ``cycle`` rate, Hz: a half period of 100 ms leaves twice the 46 ms snap time for each mode change
+    (assumed; the paper cycles at 2 Hz, III.B)."""
+
+    def replace(self, **changes):
+        """A copy with ``changes`` applied."""
+        return dataclasses.replace(self, **changes)
+
+
+def load_database(path=None):
+    """The cantools database of the DBC at ``path`` (default: the firmware's ``hcm_gripper.dbc``)."""
+    path = DBC_PATH if path is None else pathlib.Path(path)
+    try:
+        return cantools.database.load_file(str(path))
+    except (OSError, cantools.database.UnsupportedDatabaseFormatError) as exc:
+        raise ConfigError(f"DBC file: {str(path)!r} cannot be read: {exc}") from None
+
+
+class FrameCodec:
+    """Encode and decode the DBC's messages with E2E profile 2 (CRC in byte 0, counter in byte 1 low nibble)."""
+
+    def __init__(self, db):
+        self.db = db
+        self._by_id = {message.frame_id: message for message in db.messages}
+
+    def message(self, name):
+        return self.db.get_message_by_name(name)
+
+    def data_id(self, message):
+        """The message's E2E data id (DBC attribute ``E2EDataID``)."""
+        return message.dbc.attributes["E2EDataID"].value
+
+    def encode(self, name, signals, counter):
+        """Payload of message ``name`` with ``signals`` (physical values or choice names), ``counter`` and its CRC."""
+        message = self.message(name)
+        values = {signal.name: 0 for signal in message.signals}
+        values.update(signals)
+        values["Counter"] = counter % COUNTER_MODULO
+        values["CRC"] = 0
+        payload = message.encode(values, scaling=True, strict=True)
+        return bytes(end_to_end.apply_profile2_crc(payload, self.data_id(message)))
+
+    def decode(self, arbitration_id, data):
+        """``(message, signals)`` for a frame of the DBC, ``(None, None)`` for any other identifier.
+
+        Raises
+        ------
+        E2EError
+            The length or the CRC is wrong.
+        """
+        message = self._by_id.get(arbitration_id)
+        if message is None:
+            return None, None
+        if len(data) != message.length:
+            raise E2EError(message.name, f"length {len(data)} != {message.length}")
+        if not end_to_end.check_profile2_crc(bytes(data), self.data_id(message)):
+            raise E2EError(message.name, "CRC mismatch")
+        return message, message.decode(bytes(data), decode_choices=False)
+
+
+class E2EError(Exception):
+    """A received frame failed the E2E check (internal: counted, never shown to a user as an error)."""
+
+    def __init__(self, message_name, reason):
+        super().__init__(f"{message_name}: {reason}")
+        self.message_name = message_name
+
+
+class CounterCheck:
+    """Receiver side of the profile 2 counter: a repeat is a replay (rejected), a jump counts lost frames."""
+
+    def __init__(self):
+        self.last = None
+        self.lost = 0
+
+    def accept(self, counter):
+        """True if a frame with ``counter`` is new; updates the lost-frame count."""
+        if self.last is None:
+            self.last = counter
+            return True
+        delta = (counter - self.last) % COUNTER_MODULO
+        if delta == 0:
+            return False
+        self.lost += delta - 1
+        self.last = counter
+        return True
+
+
+@dataclasses.dataclass(frozen=True)
+class Snapshot:
+    """The latest telemetry the bench holds (SI units), plus its own frame counters."""
+
+    time: float = float("nan")
+    """Receive time of the last telemetry frame, s (the bus's timestamp)."""
+    state: str = "UNKNOWN"
+    fault: str = "NONE"
+    closing_pressure: float = float("nan")
+    """Pa gauge, as the firmware measures it."""
+    release_pressure: float = float("nan")
+    """Pa gauge."""
+    valves: tuple = (0, 0, 0, 0)
+    """Outputs 0..3: closing inlet, closing exhaust, release inlet, release exhaust (1 = driven)."""
+    mode: str = ""
+    command_refused: bool = False
+    closing_inlet_duty: float = float("nan")
+    snap_count: int = 0
+    snap_rule: str = "NONE"
+    fw_rejected_corrupt: int = 0
+    """The firmware's count of our frames it dropped for CRC/length."""
+    fw_rejected_counter: int = 0
+    """The firmware's count of our frames it dropped as replays."""
+    fw_refused_range: int = 0
+    telemetry_frames: int = 0
+    """Valid telemetry frames received this session."""
+    rx_rejected_crc: int = 0
+    """Telemetry/status frames we dropped for a bad CRC or length."""
+    rx_rejected_counter: int = 0
+    """Telemetry/status frames we dropped as repeats."""
+    rx_lost: int = 0
+    """Telemetry/status frames missing according to their counters."""
+    commands_sent: int = 0
+    heartbeats_sent: int = 0
+
+    def one_line(self):
+        """Plain-text summary line (kPa at this user-facing edge)."""
+        valves = "".join(str(v) for v in self.valves)
+        fault = f" fault={self.fault}" if self.state == "FAULT" else ""
+        return (f"t={self.time:.3f}s state={self.state}{fault} closing={self.closing_pressure / 1e3:.1f}kPa "
+                f"release={self.release_pressure / 1e3:.1f}kPa valves={valves} snaps={self.snap_count}")
+
+    def table_rows(self):
+        """``(label, value)`` rows of the live telemetry table."""
+        return [
+            ("time", f"{self.time:.3f} s"),
+            ("state", self.state + (f" ({self.fault})" if self.state == "FAULT" else "")),
+            ("closing_pressure_kPa", f"{self.closing_pressure / 1e3:8.1f}"),
+            ("release_pressure_kPa", f"{self.release_pressure / 1e3:8.1f}"),
+            ("valves 0 1 2 3", " ".join(str(v) for v in self.valves)),
+            ("closing_inlet_duty", f"{self.closing_inlet_duty:.3f}"),
+            ("mode", self.mode),
+            ("snaps", str(self.snap_count)),
+            ("fw rejected crc/counter/range", f"{self.fw_rejected_corrupt}/{self.fw_rejected_counter}/"
+                                              f"{self.fw_refused_range}"),
+            ("rx frames / bad crc / repeats / lost", f"{self.telemetry_frames}/{self.rx_rejected_crc}/"
+                                                     f"{self.rx_rejected_counter}/{self.rx_lost}"),
+            ("tx commands / heartbeats", f"{self.commands_sent}/{self.heartbeats_sent}"),
+        ]
+
+    def csv_row(self):
+        """One row of ``telemetry.csv`` (kPa in the named columns)."""
+        return {
+            "time_s": f"{self.time:.6f}", "state": self.state, "fault": self.fault,
+            "closing_pressure_kPa": f"{self.closing_pressure / 1e3:.2f}",
+            "release_pressure_kPa": f"{self.release_pressure / 1e3:.2f}",
+            "valve0": self.valves[0], "valve1": self.valves[1], "valve2": self.valves[2], "valve3": self.valves[3],
+            "mode": self.mode, "command_refused": int(self.command_refused),
+        }
+
+
+CSV_COLUMNS = list(Snapshot().csv_row())
+
+
+@dataclasses.dataclass(frozen=True)
+class Transition:
+    """One command and what it reached."""
+
+    request: str
+    sent_at: float
+    """Clock time of the first send, s."""
+    reached: str
+    reached_at: float
+    """Clock time the target state was first seen in telemetry, s."""
+    repeats: int
+
+    @property
+    def duration(self):
+        return self.reached_at - self.sent_at
+
+
+@dataclasses.dataclass(frozen=True)
+class CommandResult:
+    """What a ``grasp``, ``release`` or ``cycle`` did."""
+
+    command: str
+    transitions: tuple
+
+    def describe(self):
+        """One user-facing line (ms)."""
+        if not self.transitions:
+            return f"{self.command}: nothing to do"
+        if self.command == "cycle":
+            grasps = [t.duration for t in self.transitions if t.request == "GRASP"]
+            releases = [t.duration for t in self.transitions if t.request == "RELEASE"]
+            return (f"cycle: {len(grasps)} cycles, GRASP->HOLDING mean {1e3 * sum(grasps) / len(grasps):.1f} ms "
+                    f"(max {1e3 * max(grasps):.1f}), RELEASE->OPEN mean {1e3 * sum(releases) / len(releases):.1f} ms "
+                    f"(max {1e3 * max(releases):.1f})")
+        last = self.transitions[-1]
+        return f"{self.command}: {last.reached} after {1e3 * last.duration:.1f} ms ({last.repeats} repeats)"
+
+    def as_dict(self):
+        return {"command": self.command, "transitions": [dataclasses.asdict(t) for t in self.transitions]}
+
+
+class WallClock:
+    """The hardware clock: monotonic seconds; waiting is python-can's blocking ``recv``."""
+
+    def now(self):
+        """Seconds, monotonic."""
+        return time.monotonic()
+
+    def recv(self, bus, until):
+        """The next frame from ``bus``, or None once ``now()`` reaches ``until``."""
+        return bus.recv(timeout=max(0.0, until - self.now()))
+
+
+def check_cycle_request(cycles, rate, params=BenchParams()):
+    """Refuse a ``cycle N F`` outside what the bench allows (ConfigError naming the value and the range)."""
+    if isinstance(cycles, bool) or not isinstance(cycles, int) or not 1 <= cycles <= MAX_CYCLES:
+        raise ConfigError(f"cycle N: {cycles!r} is not a whole number of cycles in 1..{MAX_CYCLES}")
+    if not params.min_cycle_rate <= rate <= params.max_cycle_rate:  # also False for NaN
+        raise ConfigError(f"cycle F: {rate!r} Hz is outside {params.min_cycle_rate:g}..{params.max_cycle_rate:g} Hz "
+                          f"(each half period must leave time for a snap)")
+
+
+class BenchController:
+    """Drive the firmware over ``bus`` with the DBC's frames.
+
+    Parameters
+    ----------
+    bus : can.BusABC
+        Any python-can bus (hardware, ``virtual``, or ``hcmsim``).
+    params : BenchParams
+    clock : object with ``now()`` and ``recv(bus, until)``
+        :class:`WallClock` (default) or the simulated rig.
+    log : SessionLog or None
+    observer : callable(snapshot, event) or None
+        Called with each new telemetry snapshot (``event`` None) and with each event line (a str).
+    db : cantools database or None
+        Default: :func:`load_database`.
+    """
+
+    def __init__(self, bus, params=BenchParams(), clock=None, log=None, observer=None, db=None):
+        self.bus = bus
+        self.params = params
+        self.clock = clock or WallClock()
+        self.log = log
+        self.observer = observer
+        self.codec = FrameCodec(db or load_database())
+        self._check_params()
+        self._state = Snapshot()
+        self._tx_counter = {COMMAND: 0, HEARTBEAT: 0}
+        self._rx_counter = {TELEMETRY: CounterCheck(), STATUS: CounterCheck()}
+        self.heartbeat_period = self.codec.message(HEARTBEAT).cycle_time / 1e3
+        self._next_heartbeat = self.clock.now()
+        self._last_telemetry_clock = None
+        self._closed = False
+        if self.log is not None:
+            self.log.start(params)
+
+    # -- what a user calls ------------------------------------------------------------------------------------------
+    def snapshot(self):
+        """The latest telemetry and counters (a frozen :class:`Snapshot`)."""
+        return self._state
+
+    def status(self, timeout=1.0):
+        """Wait for one telemetry frame (up to ``timeout`` s) and return the snapshot."""
+        first = self._state.telemetry_frames
+        if not self.wait_for(lambda s: s.telemetry_frames > first, timeout):
+            raise self._silence_error(timeout)
+        return self._state
+
+    def grasp(self, timeout=None):
+        """Send GRASP and wait for HOLDING. Returns a :class:`CommandResult`."""
+        return CommandResult("grasp", self._transitions([("GRASP", "HOLDING", timeout or self.params.grasp_timeout)]))
+
+    def release(self, timeout=None):
+        """Send RELEASE and wait for OPEN. Returns a :class:`CommandResult`."""
+        return CommandResult("release",
+                             self._transitions([("RELEASE", "OPEN", timeout or self.params.release_timeout)]))
+
+    def cycle(self, cycles, rate, timeout=None):
+        """``cycles`` grasp/release cycles at ``rate`` Hz: GRASP at k/F, RELEASE at (k + 1/2)/F.
+
+        Each half period must reach its state before the next edge is due, else BenchCommandError names the cycle.
+        """
+        check_cycle_request(cycles, rate, self.params)
+        half = 0.5 / rate
+        self.status(timeout=self.params.telemetry_timeout)
+        start = self.clock.now()
+        done = []
+        for k in range(cycles):
+            for edge, (request, target) in enumerate((("GRASP", "HOLDING"), ("RELEASE", "OPEN"))):
+                due = start + (2 * k + edge) * half
+                self._idle_until(due)
+                limit = min(timeout or half, due + half - self.clock.now())
+                try:
+                    done.append(self._transition(request, target, limit))
+                except BenchCommandError as exc:
+                    raise BenchCommandError(f"cycle {k + 1}/{cycles}: {exc}") from None
+            self._emit(f"cycle {k + 1}/{cycles} done")
+        self._idle_until(start + cycles * 2 * half)
+        return CommandResult("cycle", tuple(done))
+
+    def close(self):
+        """Finish the session log (the bus is the caller's to shut down). Safe to call twice."""
+        if not self._closed:
+            self._closed = True
+            if self.log is not None:
+                self.log.finish(self._state)
+
+    # -- the scene / scripted interface --------------------------------------------------------------------------
+    def send_request(self, request):
+        """Send one HCM_Command with ``request`` (a DBC choice: GRASP, RELEASE, ABORT, RESET_FAULT)."""
+        signals = {"Request": request, "Mode": self.params.mode,
+                   "ClosingTarget": self.params.closing_target, "ReleaseTarget": self.params.release_target}
+        self._send(COMMAND, signals)
+        self._state = dataclasses.replace(self._state, commands_sent=self._state.commands_sent + 1)
+
+    def service(self):
+        """Non-blocking: send a heartbeat if one is due and handle every frame already received."""
+        self._heartbeat_if_due()
+        while (msg := self.bus.recv(timeout=0)) is not None:
+            self._handle(msg)
+
+    def wait_for(self, predicate, timeout):
+        """Serve the bus until ``predicate(snapshot)`` holds (True) or ``timeout`` s pass (False)."""
+        deadline = self.clock.now() + timeout
+        while not predicate(self._state):
+            now = self.clock.now()
+            if now >= deadline:
+                return False
+            self._heartbeat_if_due()
+            msg = self.clock.recv(self.bus, min(deadline, self._next_heartbeat))
+            if msg is not None:
+                self._handle(msg)
+        return True
+
+    # -- internals -------------------------------------------------------------------------------------------------
+    def _check_params(self):
+        command = self.codec.message(COMMAND)
+        for field, signal_name in (("closing_target", "ClosingTarget"), ("release_target", "ReleaseTarget")):
+            signal = command.get_signal_by_name(signal_name)
+            value = getattr(self.params, field)
+            if not signal.minimum <= value <= signal.maximum:
+                raise ConfigError(f"{field}: {value / 1e3:g} kPa is outside the DBC's {signal.minimum / 1e3:g}.."
+                                  f"{signal.maximum / 1e3:g} kPa for {signal_name}")
+        modes = command.get_signal_by_name("Mode").choices.values()
+        if self.params.mode not in [str(m) for m in modes]:
+            raise ConfigError(f"mode: {self.params.mode!r} is not one of {', '.join(str(m) for m in modes)}")
+
+    def _transitions(self, steps):
+        self.status(timeout=self.params.telemetry_timeout)
+        return tuple(self._transition(request, target, limit) for request, target, limit in steps)
+
+    def _transition(self, request, target, timeout):
+        """Send ``request`` (repeating it while the firmware shows no reaction) and wait for ``target``.
+
+        A reaction is the state moving into the request's progress states, or the firmware flagging the command as
+        refused (the ``CommandRefused`` bit rising, or the status frame's ``RefusedRange`` count changing).
+        """
+        start = self.clock.now()
+        deadline = start + timeout
+        self._raise_if_fault(request)
+        if self._state.state == target:
+            return Transition(request, start, target, start, 0)
+        progress = PROGRESS_STATES[request]
+        refused_before = (self._state.command_refused, self._state.fw_refused_range)
+
+        def refused(s):
+            return (s.command_refused and not refused_before[0]) or s.fw_refused_range != refused_before[1]
+
+        def settled(s):
+            return s.state in (target, "FAULT") or refused(s)
+
+        repeats = 0
+        self._emit(f"send {request}")
+        self.send_request(request)
+        while True:
+            acting = self._state.state in progress
+            until = deadline if acting else min(deadline, self.clock.now() + self.params.ack_timeout)
+            if self.wait_for(lambda s: settled(s) or (not acting and s.state in progress), until - self.clock.now()):
+                if settled(self._state):
+                    break
+                continue  # the firmware started acting: no more repeats, wait for the target
+            if self.clock.now() >= deadline:
+                raise BenchCommandError(f"{request}: state {self._state.state}, not {target}, after {timeout:g} s")
+            if repeats == self.params.max_repeats:
+                raise BenchCommandError(f"{request}: no reaction from the firmware (state {self._state.state}) after "
+                                        f"{repeats + 1} sends; check wiring, bitrate and the firmware's node")
+            repeats += 1
+            self._emit(f"send {request} (repeat {repeats})")
+            self.send_request(request)
+        if refused(self._state):
+            raise BenchCommandError(f"{request}: refused by the firmware (a value out of its configured range: "
+                                    f"ClosingTarget={self.params.closing_target / 1e3:g} kPa, "
+                                    f"ReleaseTarget={self.params.release_target / 1e3:g} kPa, Mode={self.params.mode})")
+        self._raise_if_fault(request)
+        self._emit(f"{request} -> {target} in {1e3 * (self.clock.now() - start):.1f} ms")
+        return Transition(request, start, target, self.clock.now(), repeats)
+
+    def _raise_if_fault(self, request):
+        state = self._state
+        if state.state == "FAULT":
+            raise BenchCommandError(f"{request}: firmware in FAULT {state.fault} "
+                                    f"(closing {state.closing_pressure / 1e3:.1f} kPa); send RESET_FAULT first")
+
+    def _idle_until(self, t):
+        self.wait_for(lambda s: False, max(0.0, t - self.clock.now()))
+
+    def _silence_error(self, timeout):
+        return BenchCommandError(f"no valid {TELEMETRY} frame within {timeout:g} s "
+                                 f"({self._state.rx_rejected_crc} dropped for CRC/length); is the firmware on the bus?")
+
+    def _heartbeat_if_due(self):
+        now = self.clock.now()
+        if now >= self._next_heartbeat:
+            self._send(HEARTBEAT, {})
+            self._state = dataclasses.replace(self._state, heartbeats_sent=self._state.heartbeats_sent + 1)
+            # schedule on the grid so the period does not drift with late wake-ups
+            periods = int((now - self._next_heartbeat) / self.heartbeat_period) + 1
+            self._next_heartbeat += periods * self.heartbeat_period
+
+    def _send(self, name, signals):
+        message = self.codec.message(name)
+        data = self.codec.encode(name, signals, self._tx_counter[name])
+        self._tx_counter[name] = (self._tx_counter[name] + 1) % COUNTER_MODULO
+        frame = can.Message(arbitration_id=message.frame_id, data=data, is_extended_id=False)
+        try:
+            self.bus.send(frame)
+        except can.CanError as exc:
+            raise InterfaceError(f"cannot send {name} on {self.bus.channel_info}: {exc}") from exc
+        if self.log is not None:
+            self.log.frame(can.Message(timestamp=self._timestamp(), arbitration_id=frame.arbitration_id,
+                                       data=data, is_extended_id=False, is_rx=False, channel=frame.channel))
+
+    def _timestamp(self):
+        stamp = getattr(self.clock, "timestamp", None)
+        return stamp() if stamp is not None else time.time()
+
+    def _handle(self, msg):
+        if self.log is not None:
+            self.log.frame(msg)
+        if msg.is_error_frame or msg.is_remote_frame:
+            return
+        try:
+            message, signals = self.codec.decode(msg.arbitration_id, msg.data)
+        except E2EError as exc:
+            if exc.message_name in self._rx_counter:
+                self._state = dataclasses.replace(self._state, rx_rejected_crc=self._state.rx_rejected_crc + 1)
+            return
+        if message is None or message.name not in self._rx_counter:
+            return  # unknown identifiers, and our own frames echoed by some interfaces, are ignored
+        counter = self._rx_counter[message.name]
+        if not counter.accept(signals["Counter"]):
+            self._state = dataclasses.replace(self._state, rx_rejected_counter=self._state.rx_rejected_counter + 1)
+            return
+        lost = sum(c.lost for c in self._rx_counter.values())
+        if message.name == TELEMETRY:
+            self._state = self._with_telemetry(message, signals, msg.timestamp, lost)
+            self._last_telemetry_clock = self.clock.now()
+            if self.log is not None:
+                self.log.telemetry(self._state)
+            if self.observer is not None:
+                self.observer(self._state, None)
+        else:
+            self._state = self._with_status(message, signals, lost)
+
+    def _with_telemetry(self, message, signals, timestamp, lost):
+        choice = lambda name: str(message.get_signal_by_name(name).choices.get(signals[name], signals[name]))  # noqa
+        return dataclasses.replace(
+            self._state, time=timestamp, state=choice("State"), fault=choice("FaultCode"),
+            closing_pressure=float(signals["ClosingPressure"]), release_pressure=float(signals["ReleasePressure"]),
+            valves=(signals["ClosingInletValve"], signals["ClosingExhaustValve"], signals["ReleaseInletValve"],
+                    signals["ReleaseExhaustValve"]),
+            mode=choice("Mode"), command_refused=bool(signals["CommandRefused"]),
+            telemetry_frames=self._state.telemetry_frames + 1, rx_lost=lost)
+
+    def _with_status(self, message, signals, lost):
+        rule = message.get_signal_by_name("SnapRule").choices.get(signals["SnapRule"], signals["SnapRule"])
+        return dataclasses.replace(
+            self._state, snap_rule=str(rule), fw_rejected_corrupt=signals["RejectedCorrupt"],
+            fw_rejected_counter=signals["RejectedCounter"], fw_refused_range=signals["RefusedRange"],
+            snap_count=signals["SnapCount"], closing_inlet_duty=float(signals["ClosingInletDuty"]), rx_lost=lost)
+
+    def _emit(self, text):
+        if self.log is not None:
+            self.log.event(self._timestamp(), text)
+        if self.observer is not None:
+            self.observer(self._state, text)
+
+
+class SessionLog:
+    """The files of one bench session in ``directory``.
+
+    * ``can_name`` (default ``can.asc``): every frame sent and received, through python-can's :class:`can.Logger`
+      (the suffix picks the writer: ``.asc``, ``.blf``, ``.log`` candump, ``.trc``, ``.csv``); python-can reads it
+      back with :class:`can.LogReader`.
+    * ``telemetry.csv``: one row per valid telemetry frame (kPa in the named columns).
+    * ``session.json``: parameters, events (commands, transitions) and the final counters.
+    """
+
+    def __init__(self, directory, can_name="can.asc"):
+        self.directory = pathlib.Path(directory)
+        try:
+            self.directory.mkdir(parents=True, exist_ok=True)
+            self._can = can.Logger(str(self.directory / can_name))
+        except (OSError, ValueError) as exc:
+            raise ConfigError(f"log: cannot write {str(self.directory / can_name)!r}: {exc}") from None
+        self._csv_file = open(self.directory / "telemetry.csv", "w", newline="", encoding="utf-8")
+        self._csv = csv.DictWriter(self._csv_file, fieldnames=CSV_COLUMNS)
+        self._csv.writeheader()
+        self._session = {"started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "events": []}
+        self.can_path = self.directory / can_name
+
+    def start(self, params):
+        self._session["params"] = dataclasses.asdict(params)
+
+    def frame(self, msg):
+        self._can.on_message_received(msg)
+
+    def telemetry(self, snapshot):
+        self._csv.writerow(snapshot.csv_row())
+
+    def event(self, timestamp, text):
+        self._session["events"].append({"time_s": timestamp, "event": text})
+
+    def record(self, key, value):
+        """Add a JSON-serialisable ``value`` under ``key`` of ``session.json`` (e.g. a result, bus statistics)."""
+        self._session[key] = value
+
+    def finish(self, snapshot):
+        self._session["final"] = dataclasses.asdict(snapshot)
+        self._can.stop()
+        self._csv_file.close()
+        with open(self.directory / "session.json", "w", encoding="utf-8") as handle:
+            json.dump(_finite(self._session), handle, indent=2, default=_json_default, allow_nan=False)
+            handle.write("\n")
+
+
+def _finite(value):
+    """``value`` with NaN and infinities (telemetry not yet received) as None, so the JSON stays standard."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {key: _finite(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(item) for item in value]
+    return value
+
+
+def _json_default(value):
+    if isinstance(value, os.PathLike):
+        return str(value)
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")

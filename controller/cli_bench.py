@@ -1,0 +1,218 @@
+"""``hcm bench [--interface NAME --channel CH --bitrate B] COMMAND``: drive a gripper over CAN.
+
+COMMAND is ``grasp``, ``release``, ``cycle N F`` (N grasp/release cycles at F Hz) or ``status``. The interface comes
+from python-can's configuration layers (flags win over ``CAN_INTERFACE`` / ``CAN_CHANNEL`` / ``CAN_BITRATE`` and over
+``~/can.conf``); ``--interface hcmsim`` runs the command against the in-process simulated rig on simulated time.
+"""
+
+import argparse
+import datetime
+import os
+import sys
+import time
+
+from controller import bench, can_config
+from cosim.errors import BenchError, ConfigError
+
+SIM_INTERFACE = "hcmsim"
+
+STATUS_WAIT_S = 1.0
+"""How long ``status`` waits for a telemetry frame, s."""
+
+
+def add_parser(subparsers):
+    """Add the ``bench`` verb to the ``hcm`` command line.
+
+    The interface and session options are accepted before COMMAND (as documented) and after it.
+    """
+    parser = subparsers.add_parser(
+        "bench", help="drive a gripper (real or simulated) over CAN", description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    _add_bus_options(parser)
+    parser.set_defaults(func=main)
+    commands = parser.add_subparsers(dest="bench_command", metavar="COMMAND", required=True)
+    limits = bench.BenchParams()
+    commands.add_parser("grasp", parents=[_late_options()], help="close the gripper and wait for HOLDING")
+    commands.add_parser("release", parents=[_late_options()], help="open the gripper and wait for OPEN")
+    cycle = commands.add_parser("cycle", parents=[_late_options()], help="N grasp/release cycles at F Hz")
+    cycle.add_argument("cycles", metavar="N", type=int, help=f"number of cycles, 1..{bench.MAX_CYCLES}")
+    cycle.add_argument("rate", metavar="F", type=float,
+                       help=f"cycle rate in Hz, {limits.min_cycle_rate:g}..{limits.max_cycle_rate:g}")
+    commands.add_parser("status", parents=[_late_options()], help="print one telemetry snapshot")
+    return parser
+
+
+def _late_options():
+    """The same options for after COMMAND; unset ones are left out so they do not hide those given before it."""
+    parser = argparse.ArgumentParser(add_help=False, argument_default=argparse.SUPPRESS)
+    _add_bus_options(parser)
+    return parser
+
+
+def _add_bus_options(parser):
+    bus = parser.add_argument_group("CAN interface (flags win over CAN_* environment and python-can config files)")
+    bus.add_argument("--interface", help=f"python-can interface: socketcan, pcan, kvaser, ..., or {SIM_INTERFACE}")
+    bus.add_argument("--channel", help="channel, e.g. can0, PCAN_USBBUS1, 0 (hcmsim: rig0)")
+    bus.add_argument("--bitrate", type=int, help="bit/s (default 500000)")
+    bus.add_argument("--can-config", metavar="FILE", help="python-can config file in place of ~/can.conf")
+    bus.add_argument("--can-context", metavar="SECTION", help="config section / CAN_*_SECTION suffix to use")
+    run = parser.add_argument_group("session")
+    run.add_argument("--log-dir", metavar="DIR", help="where the session log goes (default bench_logs/<UTC time>)")
+    run.add_argument("--can-log", metavar="NAME",
+                     help="CAN log file name (default can.asc); its suffix picks python-can's writer: "
+                          ".asc .blf .log .trc .csv")
+    run.add_argument("--no-log", action="store_true", help="write no log files")
+    run.add_argument("--timeout", type=float, metavar="S", help="seconds to wait for a state to be reached")
+    run.add_argument("--target-pressure", dest="target_pressure_kPa", type=float, metavar="KPA",
+                     help=f"closing-chamber target sent with GRASP, kPa gauge "
+                          f"(default {bench.BenchParams().closing_target / 1e3:g})")
+
+
+def main(args):
+    """Run one bench command; return the exit status (0 when the gripper reached what was asked)."""
+    if not getattr(args, "debug", False):
+        can_config.quiet_backend_logging()
+    params = _params(args)
+    if args.bench_command == "cycle":
+        bench.check_cycle_request(args.cycles, args.rate, params)
+    config = can_config.resolve(args.interface, args.channel, args.bitrate, args.can_config, args.can_context)
+    log = None if args.no_log else bench.SessionLog(_log_dir(args), args.can_log or "can.asc")
+    view = TelemetryView(sys.stdout)
+    with _session(config) as (bus, clock):
+        controller = bench.BenchController(bus, params=params, clock=clock, log=log, observer=view.update)
+        try:
+            view.line(f"bench: {can_config.describe(config)}" + (" (simulated rig, simulated time)"
+                                                                   if config["interface"] == SIM_INTERFACE else ""))
+            status = _run_command(controller, args, view)
+        except BenchError as exc:
+            if log is not None:
+                log.record("error", str(exc))
+            raise
+        finally:
+            controller.close()
+            view.close()
+            if log is not None:
+                view.line(f"log: {log.directory}")
+    return status
+
+
+def _run_command(controller, args, view):
+    command = args.bench_command
+    if command == "status":
+        snapshot = controller.status(timeout=args.timeout or STATUS_WAIT_S)
+        view.final(snapshot)
+        return 0
+    if command == "grasp":
+        result = controller.grasp(timeout=args.timeout)
+    elif command == "release":
+        result = controller.release(timeout=args.timeout)
+    else:
+        result = controller.cycle(args.cycles, args.rate, timeout=args.timeout)
+    if controller.log is not None:
+        controller.log.record("result", result.as_dict())
+    view.final(controller.snapshot())
+    view.line(result.describe())
+    return 0
+
+
+def _params(args):
+    params = bench.BenchParams()
+    changes = {}
+    if args.timeout is not None:
+        if not args.timeout > 0:
+            raise ConfigError(f"--timeout: {args.timeout!r} s is not a positive number of seconds")
+    if args.target_pressure_kPa is not None:
+        changes["target_pressure"] = args.target_pressure_kPa * 1e3
+    return params.replace(**changes) if changes else params
+
+
+def _log_dir(args):
+    if args.log_dir:
+        return args.log_dir
+    stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y%m%d-%H%M%S")
+    return os.path.join("bench_logs", f"{stamp}-{args.bench_command}")
+
+
+class _session:
+    """Open the bus (and the simulated rig behind ``hcmsim``), yield ``(bus, clock)``, close both."""
+
+    def __init__(self, config):
+        self.config = config
+        self.rig = None
+        self.bus = None
+
+    def __enter__(self):
+        extra = {}
+        clock = bench.WallClock()
+        if self.config["interface"] == SIM_INTERFACE:
+            from cosim.rig import SimulatedRig  # imported only here: a hardware session never loads the plant
+
+            self.rig = SimulatedRig(channel=self.config.get("channel") or "rig0", bitrate=self.config["bitrate"])
+            extra["network"] = self.rig.network
+            clock = self.rig
+        self.bus = can_config.open_bus(self.config, **extra)
+        return self.bus, clock
+
+    def __exit__(self, *exc):
+        self.bus.shutdown()
+        if self.rig is not None:
+            self.rig.close()
+        return False
+
+
+class TelemetryView:
+    """A live telemetry table when ``stream`` is a terminal; plain lines (one per state change) otherwise."""
+
+    REFRESH_S = 0.1
+    """Shortest wall-clock interval between two redraws of the table, s."""
+
+    def __init__(self, stream):
+        self.stream = stream
+        self.live = stream.isatty()
+        self._drawn_rows = 0
+        self._last_draw = 0.0
+        self._last_state = None
+
+    def update(self, snapshot, event=None):
+        """Called by the controller for each telemetry frame (``event`` None) and each event line."""
+        if event is not None:
+            self.line(event)
+            return
+        if self.live:
+            now = time.monotonic()
+            if now - self._last_draw >= self.REFRESH_S:
+                self._draw(snapshot)
+                self._last_draw = now
+        elif snapshot.state != self._last_state:
+            self.line(snapshot.one_line())
+        self._last_state = snapshot.state
+
+    def line(self, text):
+        """Print ``text`` above the table (or as a plain line)."""
+        self._erase()
+        print(text, file=self.stream, flush=True)
+
+    def final(self, snapshot):
+        """The last snapshot: the table left on screen, or one plain line."""
+        if self.live:
+            self._draw(snapshot)
+            self._drawn_rows = 0  # keep it
+        else:
+            self.line(snapshot.one_line())
+
+    def close(self):
+        if self.live:
+            self._drawn_rows = 0
+
+    def _draw(self, snapshot):
+        self._erase()
+        rows = snapshot.table_rows()
+        width = max(len(name) for name, _ in rows)
+        text = "\n".join(f"  {name:<{width}}  {value}" for name, value in rows)
+        print(text, file=self.stream, flush=True)
+        self._drawn_rows = len(rows)
+
+    def _erase(self):
+        if self.live and self._drawn_rows:
+            self.stream.write(f"\x1b[{self._drawn_rows}F\x1b[J")  # cursor up N lines, clear to the end
+            self._drawn_rows = 0
