@@ -1,0 +1,356 @@
+"""Blocks of a co-simulation: units with named input and output ports that a master steps on its clock.
+
+A block advances from ``t`` to ``t + h`` in :meth:`Block.do_step` with its inputs held constant over the step
+(zero-order hold); :meth:`Block.get_output` gives the value at the block's current time. ``feedthrough`` names the
+(input, output) pairs whose output follows the input at the same instant (a direct, algebraic dependency): the master
+uses it to order Gauss-Seidel steps and to refuse algebraic loops. A block that can save and restore its whole state
+(``can_rollback``) lets the master reject a step and redo it smaller.
+
+Two kinds: :class:`PythonBlock` wraps any Python object with the stepped-plant interface (the in-process
+``GripperPlant``, the firmware, the bench controller, the bus); :class:`FmuBlock` runs an FMI 2.0 co-simulation FMU
+through fmpy's ``FMU2Slave``.
+"""
+
+import collections
+import difflib
+import logging
+import shutil
+import tempfile
+from ctypes import byref
+from dataclasses import dataclass
+from fractions import Fraction
+from pathlib import Path
+
+from cosim.errors import ConfigError, InterfaceError, NumericalError
+
+
+@dataclass(frozen=True)
+class SampleTime:
+    """A sampled block runs at ``t0 + offset + k * period`` (s); between its samples its outputs hold."""
+
+    period: float
+    offset: float = 0.0
+
+    def __post_init__(self):
+        if not self.period > 0.0:
+            raise ConfigError(f"sample_time.period = {self.period!r} s is not allowed: must be > 0")
+        if not 0.0 <= self.offset < self.period:
+            raise ConfigError(f"sample_time.offset = {self.offset!r} s is not allowed: must be in [0, period)")
+
+    def fractions(self):
+        """(period, offset) as exact decimal fractions, so that sample instants land exactly on the master's grid."""
+        return exact(self.period), exact(self.offset)
+
+
+def exact(seconds):
+    """A time in seconds as the exact decimal fraction it was written as (1e-3 -> 1/1000, not the nearest double)."""
+    return Fraction(repr(float(seconds)))
+
+
+class Block:
+    """Base of every block: a name, input and output port names, an optional sample time.
+
+    Subclasses implement :meth:`set_input`, :meth:`get_output` and :meth:`do_step`, and :meth:`get_state` /
+    :meth:`set_state` if they can roll back.
+    """
+
+    can_rollback = False
+
+    def __init__(self, name, inputs, outputs, sample_time=None, feedthrough=()):
+        if not name or "." in name:
+            raise ConfigError(f"block name = {name!r} is not allowed: a non-empty name without '.'")
+        self.name = name
+        self.inputs = tuple(inputs)
+        self.outputs = tuple(outputs)
+        if isinstance(sample_time, (int, float)):
+            sample_time = SampleTime(float(sample_time))
+        self.sample_time = sample_time
+        self.feedthrough = frozenset(feedthrough)
+        for i, o in self.feedthrough:
+            if i not in self.inputs or o not in self.outputs:
+                raise ConfigError(f"block {name}: feedthrough ({i!r}, {o!r}) names a port the block does not have")
+
+    def initialize(self, t0):
+        """Prepare to run from ``t0`` (s): instantiate, apply parameters, compute initial outputs."""
+
+    def set_input(self, name, value):
+        raise NotImplementedError
+
+    def get_output(self, name):
+        raise NotImplementedError
+
+    def set_inputs(self, names, values):
+        """Set several inputs at once; blocks with a costly call per port (FMUs) batch them."""
+        for name, value in zip(names, values):
+            self.set_input(name, value)
+
+    def get_outputs(self, names):
+        """Several outputs at once, in the order of ``names``."""
+        return [self.get_output(name) for name in names]
+
+    def do_step(self, t, h):
+        """Advance from ``t`` to ``t + h`` (s) with the inputs held."""
+        raise NotImplementedError
+
+    def get_state(self):
+        """An opaque snapshot of the whole state, for :meth:`set_state`."""
+        raise InterfaceError(f"block {self.name} cannot save its state (can_rollback is False)")
+
+    def set_state(self, state):
+        raise InterfaceError(f"block {self.name} cannot restore a state (can_rollback is False)")
+
+    def release_state(self, state):
+        """Free a snapshot that the master no longer needs (FMU states live in the FMU's memory)."""
+
+    def terminate(self):
+        """Release what the block holds; the block is not stepped afterwards."""
+
+    def check_port(self, port, kind):
+        """Raise a ConfigError naming the block, the port and the ports it has, with a "did you mean"."""
+        ports = self.inputs if kind == "input" else self.outputs
+        if port not in ports:
+            raise ConfigError(f"{self.name}.{port}: block {self.name} has no {kind} {port!r}"
+                              f"{did_you_mean(port, ports)}; its {kind}s: {', '.join(ports) or 'none'}")
+
+
+def did_you_mean(word, choices):
+    close = difflib.get_close_matches(word, list(choices), n=1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+class PythonBlock(Block):
+    """A block over a Python object with the stepped interface.
+
+    The object provides ``set_input(name, value)``, ``do_step(t, h)`` and ``output(name)`` (or ``get_output``); it may
+    provide ``INPUTS`` / ``OUTPUTS`` (port names, taken when ``inputs`` / ``outputs`` are not given),
+    ``initialize(t0)``, and ``get_state()`` / ``set_state(state)``, which make the block able to roll back. The state
+    that ``get_state`` returns must not change when the object steps on (a copy, not a view).
+    """
+
+    def __init__(self, name, obj, inputs=None, outputs=None, sample_time=None, feedthrough=()):
+        inputs = getattr(obj, "INPUTS", ()) if inputs is None else inputs
+        outputs = getattr(obj, "OUTPUTS", ()) if outputs is None else outputs
+        super().__init__(name, inputs, outputs, sample_time, feedthrough)
+        self.obj = obj
+        self.set_input = obj.set_input
+        self.get_output = getattr(obj, "get_output", None) or obj.output
+        self.do_step = obj.do_step
+        self.can_rollback = hasattr(obj, "get_state") and hasattr(obj, "set_state")
+
+    def initialize(self, t0):
+        init = getattr(self.obj, "initialize", None)
+        if init is not None:
+            init(t0)
+
+    def get_state(self):
+        if not self.can_rollback:
+            return super().get_state()
+        return self.obj.get_state()
+
+    def set_state(self, state):
+        if not self.can_rollback:
+            return super().set_state(state)
+        self.obj.set_state(state)
+
+
+# FMI 2.0 status -> Python logging level for the FMU's own log messages.
+_FMI_LOG_LEVELS = (logging.INFO, logging.WARNING, logging.WARNING, logging.ERROR, logging.CRITICAL, logging.INFO)
+_FMI_STATUS_NAMES = ("ok", "warning", "discard", "error", "fatal", "pending")
+
+
+class FmuBlock(Block):
+    """An FMI 2.0 co-simulation FMU as a block, through fmpy's ``FMU2Slave``.
+
+    Ports are the FMU's input and output variables by name; ``parameters`` maps variable names (parameters or
+    inputs) to start values applied in initialization mode. The FMU's log goes to the Python logger
+    ``cosim.fmu.<name>`` (FMI status ok -> INFO, warning/discard -> WARNING, error -> ERROR, fatal -> CRITICAL) and
+    the last messages are quoted in the error raised when an FMI call fails. ``feedthrough=None`` takes the output
+    dependencies of the model description (an output without a ``dependencies`` attribute depends on every input,
+    as FMI 2.0 section 2.2.8 says); ``True``/``False`` overrides it.
+    """
+
+    def __init__(self, name, path, parameters=None, sample_time=None, feedthrough=None, instance_name=None):
+        from fmpy import read_model_description
+
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise InterfaceError(f"FMU {name}: file {str(self.path)!r} does not exist")
+        try:
+            md = read_model_description(str(self.path), validate=False)
+        except Exception as exc:  # fmpy raises bare Exception / zipfile / lxml errors
+            raise InterfaceError(f"FMU {name}: {self.path.name} is not a readable FMU ({exc})") from exc
+        if not md.fmiVersion.startswith("2.") or md.coSimulation is None:
+            raise InterfaceError(f"FMU {name}: {self.path.name} is FMI {md.fmiVersion} "
+                                 f"{'without' if md.coSimulation is None else 'with'} co-simulation; "
+                                 f"an FMI 2.0 co-simulation FMU is required")
+        self.model_description = md
+        self.variables = {v.name: v for v in md.modelVariables}
+        inputs = [v.name for v in md.modelVariables if v.causality == "input"]
+        outputs = [v.name for v in md.modelVariables if v.causality == "output"]
+        super().__init__(name, inputs, outputs, sample_time, self._feedthrough(md, inputs, feedthrough))
+        self.can_rollback = bool(md.coSimulation.canGetAndSetFMUstate)
+        self.parameters = dict(parameters or {})
+        for key, value in self.parameters.items():
+            self._check_settable(key, value)
+        self.instance_name = instance_name or name
+        self.log = logging.getLogger(f"cosim.fmu.{name}")
+        self.messages = collections.deque(maxlen=20)
+        self._fmu = None
+        self._unzipdir = None
+        self._by_type = {kind: [v for v in md.modelVariables if v.causality == "output" and v.type == kind]
+                         for kind in ("Real", "Integer", "Boolean", "String")}
+        self._out = {}
+        self._stale = False
+
+    @staticmethod
+    def _feedthrough(md, inputs, override):
+        outputs = [u for u in md.outputs]
+        if override is not None:
+            return {(i, u.variable.name) for u in outputs for i in inputs} if override else ()
+        pairs = set()
+        for u in outputs:
+            deps = inputs if u.dependencies is None else [d.name for d in u.dependencies if d.name in inputs]
+            pairs.update((i, u.variable.name) for i in deps)
+        return pairs
+
+    def _check_settable(self, key, value):
+        var = self.variables.get(key)
+        if var is None:
+            raise ConfigError(f"FMU {self.name}: parameter {key!r} = {value!r} is not a variable of "
+                              f"{self.path.name}{did_you_mean(key, self.variables)}")
+        if var.causality not in ("parameter", "input") or var.variability == "constant":
+            raise ConfigError(f"FMU {self.name}: {key!r} = {value!r} cannot be set: it is a {var.variability} "
+                              f"{var.causality}; only parameters and inputs take start values")
+
+    # --- lifecycle -------------------------------------------------------------------------------------------------
+    def initialize(self, t0):
+        from fmpy import extract
+        from fmpy.fmi2 import FMU2Slave
+
+        self._unzipdir = tempfile.mkdtemp(prefix=f"cosim_{self.name}_")
+        extract(str(self.path), self._unzipdir)
+        md = self.model_description
+        self._fmu = FMU2Slave(guid=md.guid, unzipDirectory=self._unzipdir,
+                              modelIdentifier=md.coSimulation.modelIdentifier, instanceName=self.instance_name)
+        self._callbacks = self._make_callbacks()
+        try:
+            self._fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
+        except Exception as exc:
+            self._fmu.freeLibrary()
+            self._fmu = None
+            raise InterfaceError(f"FMU {self.name}: could not instantiate {self.path.name}{self._logged()}") from exc
+        self._call("setupExperiment", startTime=t0)
+        self._call("enterInitializationMode")
+        for key, value in self.parameters.items():
+            self._write(self.variables[key], value)
+        self._call("exitInitializationMode")
+        self._refresh()
+
+    def _make_callbacks(self):
+        from fmpy.fmi1 import calloc, free
+        from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions,
+                               fmi2CallbackLoggerTYPE)
+        from fmpy.logging import addLoggerProxy
+
+        callbacks = fmi2CallbackFunctions()
+        callbacks.logger = fmi2CallbackLoggerTYPE(self._on_log)
+        callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        addLoggerProxy(byref(callbacks))  # formats the printf-style message before it reaches _on_log
+        return callbacks
+
+    def _on_log(self, env, instance, status, category, message):
+        status = status if 0 <= status < len(_FMI_STATUS_NAMES) else 3
+        text = message.decode("utf-8", "replace") if message else ""
+        cat = category.decode("utf-8", "replace") if category else "-"
+        self.messages.append((_FMI_STATUS_NAMES[status], cat, text))
+        self.log.log(_FMI_LOG_LEVELS[status], "[%s] %s", cat, text)
+
+    def _logged(self):
+        bad = [f"[{s}/{c}] {m}" for s, c, m in self.messages if s in ("warning", "discard", "error", "fatal")]
+        return "; the FMU logged: " + " | ".join(bad[-3:]) if bad else " (the FMU logged nothing)"
+
+    def _call(self, method, *args, **kwargs):
+        from fmpy.fmi1 import FMICallException
+
+        try:
+            return getattr(self._fmu, method)(*args, **kwargs)
+        except FMICallException as exc:
+            text = f"FMU {self.name}: {exc.function} failed ({_FMI_STATUS_NAMES[exc.status]}){self._logged()}"
+            raise (NumericalError if exc.status == 2 else InterfaceError)(text) from exc
+
+    def terminate(self):
+        if self._fmu is not None:
+            try:
+                self._fmu.terminate()
+            except Exception:  # an FMU that already failed may refuse terminate; freeing it is what matters
+                pass
+            self._fmu.freeInstance()
+            self._fmu.freeLibrary()
+            self._fmu = None
+        if self._unzipdir:
+            shutil.rmtree(self._unzipdir, ignore_errors=True)
+            self._unzipdir = None
+
+    # --- ports -----------------------------------------------------------------------------------------------------
+    def _write(self, var, value):
+        kind = var.type
+        if kind == "Real":
+            self._call("setReal", [var.valueReference], [float(value)])
+        elif kind in ("Integer", "Enumeration"):
+            self._call("setInteger", [var.valueReference], [int(value)])
+        elif kind == "Boolean":
+            self._call("setBoolean", [var.valueReference], [bool(value)])
+        else:
+            self._call("setString", [var.valueReference], [str(value)])
+
+    def set_input(self, name, value):
+        self._write(self.variables[name], value)
+        self._stale = self._stale or bool(self.feedthrough)
+
+    def set_inputs(self, names, values):
+        reals = [(self.variables[n].valueReference, float(v)) for n, v in zip(names, values)
+                 if self.variables[n].type == "Real"]
+        if reals:
+            self._call("setReal", [vr for vr, _ in reals], [v for _, v in reals])
+        for n, v in zip(names, values):
+            if self.variables[n].type != "Real":
+                self._write(self.variables[n], v)
+        self._stale = self._stale or bool(self.feedthrough)
+
+    def _refresh(self):
+        """Read every output with one FMI call per type."""
+        for kind, method in (("Real", "getReal"), ("Integer", "getInteger"), ("Boolean", "getBoolean"),
+                             ("String", "getString")):
+            variables = self._by_type[kind]
+            if variables:
+                values = self._call(method, [v.valueReference for v in variables])
+                self._out.update(zip((v.name for v in variables), values))
+        self._stale = False
+
+    def get_output(self, name):
+        if self._stale:
+            self._refresh()
+        return self._out[name]
+
+    def do_step(self, t, h):
+        self._call("doStep", currentCommunicationPoint=t, communicationStepSize=h)
+        self._refresh()
+
+    # --- rollback --------------------------------------------------------------------------------------------------
+    def get_state(self):
+        if not self.can_rollback:
+            return super().get_state()
+        return self._call("getFMUstate"), dict(self._out)
+
+    def set_state(self, state):
+        if not self.can_rollback:
+            return super().set_state(state)
+        fmu_state, outputs = state
+        self._call("setFMUstate", fmu_state)
+        self._out = dict(outputs)
+        self._stale = bool(self.feedthrough)
+
+    def release_state(self, state):
+        if self._fmu is not None and state is not None:
+            self._call("freeFMUstate", state[0])

@@ -1,0 +1,307 @@
+"""The co-simulation master against analytic solutions, with an independent FMU (a damped oscillator).
+
+The oscillator FMU advances the exact solution for its force held over a step, so every difference from the
+analytic solution below is the master's coupling: zero for a force that only changes on the grid, first order in the
+communication step for a feedback loop closed through the master.
+"""
+
+import logging
+import math
+
+import numpy as np
+import pytest
+
+from cosim.blocks import FmuBlock, PythonBlock, SampleTime
+from cosim.errors import ConfigError, InterfaceError
+from cosim.fmu_build import build
+from cosim.master import AdaptiveStep, Diagram, Master, MasterSettings
+from fmus import OSCILLATOR_SOURCE, OSCILLATOR_VARIABLES, free_response, step_response
+
+M, K, C = 1.0, 40.0, 0.4        # the oscillator's defaults (tests/fmus/oscillator.py)
+X0 = 0.01
+
+
+@pytest.fixture(scope="module")
+def oscillator_fmu(tmp_path_factory):
+    """Built once with pythonfmu; its outputs declared free of direct feedthrough (they change only in doStep)."""
+    return build(OSCILLATOR_SOURCE, tmp_path_factory.mktemp("osc"), variables=OSCILLATOR_VARIABLES,
+                 outputs_feed_through=False)
+
+
+@pytest.fixture(scope="module")
+def raw_oscillator_fmu(tmp_path_factory):
+    """The same model as pythonfmu leaves it: outputs without dependencies, i.e. feeding through every input."""
+    from pythonfmu import FmuBuilder
+
+    return FmuBuilder.build_FMU(OSCILLATOR_SOURCE, dest=tmp_path_factory.mktemp("raw"), canGetAndSetFMUstate=True)
+
+
+class StepForce:
+    """A source: force 0 before t_on, F after; its output is the value at its current time."""
+
+    INPUTS = ()
+    OUTPUTS = ("force",)
+
+    def __init__(self, t_on, force):
+        self.t_on, self.force, self.t = t_on, force, 0.0
+
+    def initialize(self, t0):
+        self.t = t0
+
+    def set_input(self, name, value):
+        raise KeyError(name)
+
+    def output(self, name):
+        return self.force if self.t >= self.t_on - 1e-12 else 0.0
+
+    def do_step(self, t, h):
+        self.t = t + h
+
+    def get_state(self):
+        return self.t
+
+    def set_state(self, state):
+        self.t = state
+
+
+class SpringDamper:
+    """A static feedback law force = -k2 x - c2 v: its output follows its inputs instantly (direct feedthrough)."""
+
+    INPUTS = ("x", "v")
+    OUTPUTS = ("force",)
+
+    def __init__(self, k2, c2):
+        self.k2, self.c2, self.x, self.v = k2, c2, 0.0, 0.0
+
+    def set_input(self, name, value):
+        setattr(self, name, value)
+
+    def output(self, name):
+        return -self.k2 * self.x - self.c2 * self.v
+
+    def do_step(self, t, h):
+        pass
+
+    def get_state(self):
+        return self.x, self.v
+
+    def set_state(self, state):
+        self.x, self.v = state
+
+
+class Sampler:
+    """A sampled block that notes the times it is stepped at and holds the position it read."""
+
+    INPUTS = ("x",)
+    OUTPUTS = ("held",)
+
+    def __init__(self):
+        self.x, self.held, self.calls = 0.0, 0.0, []
+
+    def set_input(self, name, value):
+        self.x = value
+
+    def output(self, name):
+        return self.held
+
+    def do_step(self, t, h):
+        self.calls.append((t, h))
+        self.held = self.x
+
+
+def step_force_diagram(fmu, t_on=0.05, force=2.0):
+    d = Diagram()
+    d.add(FmuBlock("osc", fmu, parameters={"x0": 0.0}))
+    d.add(PythonBlock("src", StepForce(t_on, force)))
+    d.connect("src.force", "osc.force")
+    return d
+
+
+def feedback_diagram(fmu, k2=20.0, c2=0.2):
+    d = Diagram()
+    d.add(FmuBlock("osc", fmu, parameters={"x0": X0}))
+    d.add(PythonBlock("ctrl", SpringDamper(k2, c2), feedthrough={("x", "force"), ("v", "force")}))
+    d.connect("osc.position", "ctrl.x")
+    d.connect("osc.velocity", "ctrl.v")
+    d.connect("ctrl.force", "osc.force")
+    return d
+
+
+def test_fmu_block_alone_is_exact_for_a_force_changing_on_the_grid(oscillator_fmu):
+    # Jacobi reads the source at t_n: the FMU sees the step exactly at t_on. Gauss-Seidel steps the source first
+    # (the connections put it before the oscillator), so the FMU already sees the force at the end of the step:
+    # the step acts one communication step early. Both are exact solutions of their piecewise-constant forcing,
+    # so they must meet the closed form to round-off (1e-12 of the 0.05 m static deflection).
+    h, t_on, F = 1e-3, 0.05, 2.0
+    for order, lead in (("jacobi", 0.0), ("gauss-seidel", h)):
+        settings = MasterSettings(step=h, stop_time=0.3, order=order, record=("osc.position",))
+        result = Master(step_force_diagram(oscillator_fmu, t_on, F), settings).run()
+        expected = [step_response(t - (t_on - lead), M, K, C, F) for t in result.time]
+        np.testing.assert_allclose(result["osc.position"], expected, rtol=0, atol=1e-12 * F / K)
+
+
+def test_closed_loop_converges_at_first_order_and_gauss_seidel_beats_jacobi(oscillator_fmu):
+    # The feedback force -k2 x - c2 v closes the loop through the master, held over each step: the coupled result
+    # tends to the analytic free response of (m, k + k2, c + c2) with an error proportional to h (zero-order-hold
+    # coupling is first order). Jacobi adds a step of delay on the ctrl -> osc connection, so its error is larger.
+    k2, c2, T = 20.0, 0.2, 1.0
+    errors = {}
+    for order in ("gauss-seidel", "jacobi"):
+        for h in (2e-3, 1e-3, 5e-4):
+            settings = MasterSettings(step=h, stop_time=T, order=order, record=("osc.position",))
+            r = Master(feedback_diagram(oscillator_fmu, k2, c2), settings).run()
+            exact = np.array([free_response(t, M, K + k2, C + c2, X0, 0.0) for t in r.time])
+            errors[order, h] = np.max(np.abs(r["osc.position"] - exact))
+    for order in ("gauss-seidel", "jacobi"):
+        for h in (2e-3, 1e-3):
+            ratio = errors[order, h] / errors[order, h / 2]
+            assert 1.8 < ratio < 2.2, (order, h, ratio)     # first order: halving h halves the error
+        assert errors[order, 5e-4] < 0.05 * X0
+    for h in (2e-3, 1e-3, 5e-4):
+        assert errors["gauss-seidel", h] < 0.75 * errors["jacobi", h]
+
+
+def test_communication_points_do_not_drift(oscillator_fmu):
+    # 1e-4 summed 10^4 times is 0.9999999999999062; point n is t0 + n * tick, so the last one is 1.0 exactly.
+    settings = MasterSettings(step=1e-4, stop_time=1.0, record=("osc.position",))
+    r = Master(step_force_diagram(oscillator_fmu), settings).run()
+    assert len(r.time) == 10_001
+    assert r.time[-1] == 1.0
+    assert np.array_equal(r.time, np.arange(10_001) * 1e-4)
+
+
+def test_sample_times_are_hit_exactly_on_the_common_grid(oscillator_fmu):
+    # step 0.3 ms, sampler every 1 ms from 0.5 ms: the grid is gcd(0.3, 1, 0.5) ms = 0.1 ms and the sampler is stepped
+    # at exactly 0.5, 1.5, 2.5 ... ms with h = 1 ms, reading the oscillator's position there.
+    d = step_force_diagram(oscillator_fmu)
+    sampler = Sampler()
+    d.add(PythonBlock("sampler", sampler, sample_time=SampleTime(1e-3, 5e-4)))
+    d.connect("osc.position", "sampler.x")
+    settings = MasterSettings(step=3e-4, stop_time=0.02, record=("osc.position", "sampler.held"))
+    r = Master(d, settings).run()
+    times = [t for t, _ in sampler.calls]
+    np.testing.assert_allclose(times, 5e-4 + 1e-3 * np.arange(20), rtol=0, atol=1e-17)
+    assert all(h == 1e-3 for _, h in sampler.calls)
+    grid = np.round(r.time / 1e-4)
+    np.testing.assert_allclose(r.time, grid * 1e-4, rtol=0, atol=1e-18)    # every point on the 0.1 ms grid
+    assert max(np.diff(r.time)) <= 3e-4 + 1e-15
+    at_samples = np.isin(np.round(r.time * 1e4).astype(int), np.round((np.array(times)) * 1e4).astype(int))
+    held = r["sampler.held"][at_samples]
+    np.testing.assert_array_equal(held, r["osc.position"][at_samples])     # read at the instant (Gauss-Seidel)
+
+
+def test_build_errors_name_the_port_and_what_is_allowed(oscillator_fmu, raw_oscillator_fmu):
+    d = feedback_diagram(oscillator_fmu)
+    with pytest.raises(ConfigError, match=r"osc\.postion: .*no output 'postion' \(did you mean 'position'\?\)"):
+        d.connect("osc.postion", "ctrl.x")
+    with pytest.raises(ConfigError, match=r"no block named 'os' \(did you mean 'osc'\?\)"):
+        d.connect("os.position", "ctrl.x")
+    with pytest.raises(ConfigError, match=r"ctrl\.x: input already driven by osc\.position"):
+        d.connect("osc.velocity", "ctrl.x")
+    dangling = Diagram()
+    dangling.add(FmuBlock("osc", oscillator_fmu))
+    with pytest.raises(ConfigError, match=r"dangling input osc\.force"):
+        Master(dangling, MasterSettings(step=1e-3, stop_time=0.01))
+    with pytest.raises(ConfigError, match=r"stop_time - start_time = 0.0105 s .* whole number"):
+        Master(feedback_diagram(oscillator_fmu), MasterSettings(step=1e-3, stop_time=0.0105))
+    with pytest.raises(ConfigError, match=r"FMU osc: parameter 'mas' = 2.0 is not a variable .*did you mean 'mass'"):
+        FmuBlock("osc", oscillator_fmu, parameters={"mas": 2.0})
+    with pytest.raises(ConfigError, match=r"order = 'jacoby' is not allowed: .*did you mean 'jacobi'"):
+        MasterSettings(step=1e-3, stop_time=1.0, order="jacoby")
+    stuck = feedback_diagram(oscillator_fmu)
+    stuck.blocks["ctrl"].can_rollback = False
+    with pytest.raises(ConfigError, match=r"adaptive step needs every block to roll back; ctrl cannot"):
+        Master(stuck, MasterSettings(step=1e-3, stop_time=0.1, adaptive=AdaptiveStep(("osc.position",))))
+
+
+def test_algebraic_loop_refused_for_gauss_seidel_and_run_delayed_by_jacobi(raw_oscillator_fmu, oscillator_fmu):
+    # Without declared dependencies every FMU output feeds through its input (FMI 2.0): with the feedthrough
+    # controller that closes a loop of instantaneous dependencies.
+    loop = feedback_diagram(raw_oscillator_fmu)
+    with pytest.raises(ConfigError, match=r"algebraic loop osc\.position -> ctrl\.x -> ctrl\.force -> osc\.force -> "
+                                          r"osc\.position: .*order = 'jacobi'"):
+        Master(loop, MasterSettings(step=1e-3, stop_time=0.1))
+    settings = MasterSettings(step=1e-3, stop_time=0.1, order="jacobi", record=("osc.position",))
+    raw = Master(feedback_diagram(raw_oscillator_fmu), settings).run()
+    patched = Master(feedback_diagram(oscillator_fmu), settings).run()
+    # the same model under Jacobi: the declared dependencies change nothing but the check
+    np.testing.assert_array_equal(raw["osc.position"], patched["osc.position"])
+
+
+def test_gauss_seidel_order_follows_the_connections(oscillator_fmu):
+    d = Diagram()
+    d.add(PythonBlock("ctrl", SpringDamper(20.0, 0.2), feedthrough={("x", "force"), ("v", "force")}))
+    d.add(FmuBlock("osc", oscillator_fmu))
+    d.connect("osc.position", "ctrl.x")
+    d.connect("osc.velocity", "ctrl.v")
+    d.connect("ctrl.force", "osc.force")
+    # ctrl was added first, but it reads osc through a feedthrough: osc must step first
+    assert Master(d, MasterSettings(step=1e-3, stop_time=0.1)).order == ["osc", "ctrl"]
+    with pytest.raises(ConfigError, match=r"ctrl reads osc\.position through a direct feedthrough"):
+        Master(d, MasterSettings(step=1e-3, stop_time=0.1, gauss_seidel_order=("ctrl", "osc")))
+
+
+def test_rollback_then_smaller_step_equals_the_smaller_step_taken_once(oscillator_fmu):
+    settings = MasterSettings(step=1e-3, stop_time=1.0, record=("osc.position",))
+    a = Master(feedback_diagram(oscillator_fmu), settings)
+    b = Master(feedback_diagram(oscillator_fmu), settings)
+    a.initialize(), b.initialize()
+    try:
+        for master in (a, b):
+            for _ in range(7):
+                master.advance(1e-3)
+        snapshot = a.save()
+        a.advance(8e-3)                      # a step that a controller would reject ...
+        a.restore(snapshot)
+        a.release(snapshot)
+        a.advance(1e-3)                      # ... redone smaller
+        b.advance(1e-3)
+        for port in ("position", "velocity"):
+            assert a.diagram.blocks["osc"].get_output(port) == b.diagram.blocks["osc"].get_output(port)
+        assert a.time == b.time
+    finally:
+        a.terminate(), b.terminate()
+
+
+def test_adaptive_step_rejects_redoes_and_replays_bitwise(oscillator_fmu):
+    # A tolerance that the largest step cannot meet: steps are rejected, restored through fmi2SetFMUstate and redone
+    # smaller. Replaying the accepted step sizes on a fresh master gives the same trajectory bit for bit, so nothing
+    # of a rejected attempt leaks into the result.
+    adaptive = AdaptiveStep(outputs=("osc.position",), rtol=1e-6, atol=1e-10, min_step=1e-5)
+    settings = MasterSettings(step=1e-2, stop_time=0.5, record=("osc.position", "osc.velocity"), adaptive=adaptive)
+    r = Master(feedback_diagram(oscillator_fmu), settings).run()
+    assert r.rejected > 0
+    assert min(r.step_sizes) < 1e-3                     # halved below the largest accepted half step of 5 ms
+    replay = Master(feedback_diagram(oscillator_fmu), settings)     # the same fine grid, stepped by hand
+    replay.initialize()
+    try:
+        rows = [replay.diagram.blocks["osc"].get_output("position")]
+        for h in r.step_sizes:
+            replay.advance(h)
+            rows.append(replay.diagram.blocks["osc"].get_output("position"))
+    finally:
+        replay.terminate()
+    np.testing.assert_array_equal(rows, r["osc.position"])
+    # a tighter tolerance gives a smaller global error against the analytic solution (the local estimate bounds
+    # each step's coupling error, not the accumulated phase error, so the gain is modest: 9.1e-5 -> 3.1e-5 m)
+    errors = []
+    for rtol in (1e-3, 1e-6):
+        s = MasterSettings(step=1e-2, stop_time=0.5, record=("osc.position",),
+                           adaptive=AdaptiveStep(outputs=("osc.position",), rtol=rtol, atol=1e-10, min_step=1e-6))
+        run = Master(feedback_diagram(oscillator_fmu), s).run()
+        exact = np.array([free_response(t, M, K + 20.0, C + 0.2, X0, 0.0) for t in run.time])
+        errors.append(np.max(np.abs(run["osc.position"] - exact)))
+    assert errors[1] < 0.5 * errors[0]
+
+
+def test_fmu_log_reaches_python_logging_and_the_error(oscillator_fmu, caplog):
+    d = Diagram()
+    d.add(FmuBlock("osc", oscillator_fmu, parameters={"mass": -1.0}))
+    d.add(PythonBlock("src", StepForce(0.0, 0.0)))
+    d.connect("src.force", "osc.force")
+    with caplog.at_level(logging.INFO, logger="cosim.fmu.osc"):
+        with pytest.raises(InterfaceError, match=r"fmi2ExitInitializationMode failed \(fatal\); the FMU logged: "
+                                                 r"\[error/logStatusError\] parameter mass = -1.0 is not allowed"):
+            Master(d, MasterSettings(step=1e-3, stop_time=0.01)).run()
+    errors = [rec for rec in caplog.records if rec.name == "cosim.fmu.osc" and rec.levelno == logging.ERROR]
+    assert errors and "parameter mass = -1.0 is not allowed: must be > 0" in errors[0].getMessage()
