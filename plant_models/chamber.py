@@ -58,6 +58,7 @@ class ChamberRates:
 
     def __init__(self, cp: ChamberParams, inlet, exhaust, env: Environment):
         self.cp, self.inlet, self.exhaust, self.env = cp, inlet, exhaust, env
+        self.leak = _Orifice(cp.leak_conductance, cp.leak_critical_ratio, 0.995)
 
     def evaluate(self, p, m, s_r, s_r_dot, y_in, y_ex):
         cp, env = self.cp, self.env
@@ -83,7 +84,7 @@ class ChamberRates:
         q_ex, dq_ex, H_ex, dH_ex = self._flow_in(
             self.exhaust, y_ex, env.atmosphere_pressure, env.atmosphere_temperature, p, T, dT)
         q_lk, dq_lk, H_lk, dH_lk = self._flow_in(
-            self._leak(), 1.0 if cp.leak_conductance > 0.0 else 0.0,
+            self.leak, 1.0 if cp.leak_conductance > 0.0 else 0.0,
             env.atmosphere_pressure, env.atmosphere_temperature, p, T, dT)
 
         H = H_in + H_ex + H_lk
@@ -102,9 +103,6 @@ class ChamberRates:
         self.d_pdot = [(dn - self.pdot * dd) / den for dn, dd in zip(d_num, d_den)]
         self.T, self.V = T, V
         return self
-
-    def _leak(self):
-        return _Orifice(self.cp.leak_conductance, self.cp.leak_critical_ratio, 0.995)
 
     @staticmethod
     def _flow_in(valve, y, p_ext, T_ext, p, T, dT):

@@ -92,6 +92,8 @@ class GripperModel:
         self.atol = np.array([10.0, 1e-9, 10.0, 1e-9, 1e-6, 1e-6, 1e-4, 1e-4, 1e-9, 1e-9])
         self.gap_open = self.finger.gap(self.finger.q1_open)
         self.gap_closed = max(self.finger.contact_gap, self.finger.gap(-self.finger.q1_open))
+        self.fold_force, self.q1_fold = self.finger.fold()
+        self.gap_leave = self.finger.gap(self.q1_fold)   # the open well ends here (docs/architecture.md)
         self.openings = lambda t: (0.0, 0.0, 0.0, 0.0)
 
     def initial_state(self):
@@ -169,7 +171,7 @@ class GripperModel:
             "push_force": F,
             "air_mass_used": x[M_SUP],
             "valve_energy": sum(v.energy for v in valves),
-            "valve_power": sum(v.p.coil_power * (v.y > 0.0) for v in valves),
+            "valve_power": sum(v.p.coil_power * v.drive(t) for v in valves),
             "payload_held": bool(payload and closed and finger.squeeze_capacity(squeeze)),
         }
         for name, v in zip(("inlet", "exhaust", "release_inlet", "release_exhaust"), valves):
@@ -184,8 +186,7 @@ class GripperModel:
         ``A p = F_fold + k (q1_open - q1_fold)``.
         """
         cp = self.params.close_chamber
-        F_fold, q1_fold = self.finger.fold()
-        return (F_fold + cp.unit_stiffness * (self.finger.q1_open - q1_fold)) / cp.unit_area
+        return (self.fold_force + cp.unit_stiffness * (self.finger.q1_open - self.q1_fold)) / cp.unit_area
 
 
 class GripperPlant:
@@ -199,7 +200,8 @@ class GripperPlant:
         self.numerics = numerics or Numerics()
         self.model = GripperModel(self.params)
         self.valves = [ValveActuator(v, t0) for v in self.params.valves]
-        self.model.openings = lambda t: tuple(v.opening(t) for v in self.valves)
+        self.model.openings = self._openings
+        self._opening_cache = {}
         self.x = self.model.initial_state()
         self.time = t0
         self.stats = {"steps": 0, "newton_iterations": 0, "halvings": 0, "substeps_for_stability": 0,
@@ -217,6 +219,7 @@ class GripperPlant:
         if not 0.0 <= value <= 1.0 or math.isnan(value):
             raise ValueError(f"{name} = {value} is outside 0..1")
         self.valves[i].command(self.time, value)
+        self._opening_cache.clear()
         self._out = None
 
     def outputs(self):
@@ -226,6 +229,13 @@ class GripperPlant:
 
     def output(self, name):
         return self.outputs()[name]
+
+    def _openings(self, t):
+        """Valve openings at t (memoised: Newton evaluates the same stage time several times)."""
+        y = self._opening_cache.get(t)
+        if y is None:
+            y = self._opening_cache[t] = tuple(v.opening(t) for v in self.valves)
+        return y
 
     # ---- stepping --------------------------------------------------------------------------------------------
     def do_step(self, t, h):
@@ -283,6 +293,7 @@ class GripperPlant:
         self._check(t, x)
         for v in self.valves:
             v.advance(t)
+        self._opening_cache.clear()
         self.x = x
         self.stats["steps"] += 1
 
@@ -307,5 +318,6 @@ class GripperPlant:
         self.x = x.copy()
         for v, s in zip(self.valves, valves):
             v.set_state(s)
+        self._opening_cache.clear()
         self.stats = dict(stats)
         self._out = None

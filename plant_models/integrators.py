@@ -13,7 +13,6 @@ import math
 
 import numpy as np
 from scipy.integrate import solve_ivp
-from scipy.linalg import lu_factor, lu_solve
 
 GAMMA = 1.0 - math.sqrt(2.0) / 2.0
 RK4_STABILITY = 2.785          # |h lambda| on the negative real axis
@@ -35,19 +34,24 @@ def sdirk2_step(f, jac, t, x, h, atol, rtol, max_iter=10):
     solution ``x + h k2``: an upper indicator of the local error.
     """
     J = jac(t, x)
-    lu = lu_factor(np.eye(len(x)) - GAMMA * h * J)
+    try:
+        # The 10x10 iteration matrix is inverted once per step: cheaper than LU solves at this size.
+        inv = np.linalg.inv(np.eye(len(x)) - GAMMA * h * J)
+    except np.linalg.LinAlgError as exc:
+        raise ConvergenceError(f"singular Newton matrix at t={t:.9g} s") from exc
     iters = 0
 
     def stage(tc, base, k):
         nonlocal iters
+        weight = GAMMA * h / (atol + rtol * np.abs(base))
         for _ in range(max_iter):
             iters += 1
-            resid = f(tc, base + GAMMA * h * k) - k
-            dk = lu_solve(lu, resid)
+            dk = inv @ (f(tc, base + GAMMA * h * k) - k)
             k = k + dk
-            if not np.all(np.isfinite(k)):
-                raise ConvergenceError("non-finite stage")
-            if weighted_norm(GAMMA * h * dk, base, atol, rtol) < 1e-3:
+            conv = float(np.max(np.abs(dk) * weight))
+            if not math.isfinite(conv):
+                raise ConvergenceError(f"non-finite stage at t={tc:.9g} s")
+            if conv < 1e-3:
                 return k
         raise ConvergenceError(f"Newton did not converge in {max_iter} iterations at t={tc:.9g} s")
 

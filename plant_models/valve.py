@@ -64,6 +64,11 @@ class ValveActuator:
     def _command_at(self, t):
         return self._values[bisect.bisect_right(self._times, t) - 1]
 
+    def drive(self, t):
+        """Coil drive (0..1) at time t: the command of one dead time earlier, through the drive mode."""
+        tc = t - self.p.dead_time
+        return drive_level(self.p, self._command_at(tc), tc)
+
     def _segments(self, t0, t1):
         """Breakpoints of the delayed drive in [t0, t1]: list of (start, end, drive)."""
         td = self.p.dead_time

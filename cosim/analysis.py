@@ -1,0 +1,67 @@
+"""What a run's time series says: snap onset and duration, open and closed gaps, hold, payload.
+
+Definitions (docs/architecture.md, "Snap and states"): the finger *leaves the open well* (``t_start``) when its gap
+first falls below ``gap_leave``, the gap at which the reduced-order model's open well vanishes under a push at the
+middle (its static fold); it is *closed* when the gap first reaches ``gap_closed + band`` after that, with
+``band = state_band (gap_open - gap_closed)`` from the model's static gaps.
+``duration_ms`` runs from one to the other; ``pressure_kPa`` is the closing chamber's gauge pressure at ``t_start``.
+Crossing times are interpolated linearly between recorded points.
+"""
+
+import numpy as np
+
+
+def crossing(t, y, level, start=0, falling=True):
+    """First time at or after index ``start`` that y crosses ``level`` (falling or rising); None if never."""
+    y = np.asarray(y)
+    hit = (y <= level) if falling else (y >= level)
+    idx = np.flatnonzero(hit[start:])
+    if idx.size == 0:
+        return None, None
+    i = start + int(idx[0])
+    if i == 0 or y[i] == y[i - 1]:
+        return float(t[i]), i
+    frac = (level - y[i - 1]) / (y[i] - y[i - 1])
+    return float(t[i - 1] + frac * (t[i] - t[i - 1])), i
+
+
+def snap(t, gap, pressure, gap_leave, gap_closed, band):
+    """The snap section of the summary (SI inputs; ms and kPa out)."""
+    t_start, i0 = crossing(t, gap, gap_leave)
+    t_closed = None
+    if t_start is not None:
+        t_closed, _ = crossing(t, gap, gap_closed + band, start=i0)
+    if t_start is None:
+        return {"triggered": False, "t_start_s": None, "duration_ms": None, "pressure_kPa": None}
+    p_start = float(np.interp(t_start, t, pressure))
+    return {
+        "triggered": t_closed is not None,
+        "t_start_s": t_start,
+        "t_closed_s": t_closed,
+        "duration_ms": None if t_closed is None else (t_closed - t_start) * 1e3,
+        "pressure_kPa": p_start / 1e3,
+    }
+
+
+def hold(t, closed, energy, air_mass, valves_off):
+    """The stretch at the end of the run in which every valve coil is off, if the finger was closed when it began.
+
+    Returns None when the run does not end so; else its start, duration, the valve energy and supply air spent in
+    it, and whether the finger stayed closed throughout (holding without energy).
+    """
+    off = np.asarray(valves_off, dtype=bool)
+    closed = np.asarray(closed, dtype=bool)
+    if not off[-1]:
+        return None
+    i = len(off) - 1
+    while i > 0 and off[i - 1]:
+        i -= 1
+    if not closed[i] or t[-1] <= t[i]:
+        return None
+    return {
+        "t_start_s": float(t[i]),
+        "duration_s": float(t[-1] - t[i]),
+        "energy_J": float(energy[-1] - energy[i]),
+        "air_mass_mg": float((air_mass[-1] - air_mass[i]) * 1e6),
+        "closed_throughout": bool(closed[i:].all()),
+    }

@@ -1,0 +1,40 @@
+"""The scene's command schedule as a block: each output holds the value of the latest command at or before t."""
+
+import bisect
+
+
+class Schedule:
+    """Piecewise-constant signals from a list of (t, {name: value}) commands; every name starts at ``initial``."""
+
+    def __init__(self, commands, names, initial=0.0):
+        self.OUTPUTS = tuple(names)
+        self.INPUTS = ()
+        self._times = {n: [0.0] for n in names}
+        self._values = {n: [initial] for n in names}
+        for c in commands:
+            for name, value in c.values.items():
+                if c.t == self._times[name][-1]:
+                    self._values[name][-1] = value
+                else:
+                    self._times[name].append(c.t)
+                    self._values[name].append(value)
+        self.time = 0.0
+
+    def set_input(self, name, value):
+        raise KeyError(f"the schedule has no inputs (got {name!r})")
+
+    def initialize(self, t0):
+        self.time = t0
+
+    def do_step(self, t, h):
+        self.time = t + h
+
+    def output(self, name):
+        i = bisect.bisect_right(self._times[name], self.time + 1e-12) - 1
+        return self._values[name][i]
+
+    def get_state(self):
+        return self.time
+
+    def set_state(self, state):
+        self.time = state
