@@ -247,7 +247,7 @@ class GripperPlant:
         num = self.numerics
         t_end = t + h
         if num.method == "scipy":
-            x, nfev = ig.scipy_advance(self.model.rhs, self.model.jacobian, t, self.x, t_end,
+            x, nfev = ig.scipy_advance(self.model.rhs, self.model.jacobian, t, t_end, self.x,
                                        rtol=num.scipy_rtol, atol=self.model.atol * 1e-4)
             self.stats["rhs_evaluations"] += nfev
             self._commit(t_end, x)

@@ -1,0 +1,38 @@
+"""Shared builders for plant tests: rigid chambers and instant valves, so closed forms apply."""
+
+from dataclasses import replace
+
+from plant_models.chamber import ChamberParams, Environment
+from plant_models.gripper import GripperParams, GripperPlant, Numerics
+from plant_models.valve import ValveParams
+
+INSTANT = ValveParams(time_constant=0.0, dead_time=0.0)
+
+
+def rigid_chamber(volume=5e-6, n=1.0, **kw):
+    return ChamberParams(dead_volume=volume, wall_compliance=0.0, polytropic_exponent=n, units=0, **kw)
+
+
+def chamber_plant(supply_gauge=150e3, volume=5e-6, n=1.0, valve=INSTANT, numerics=None, **chamber):
+    """A plant whose closing chamber is rigid and decoupled from the finger (no bending units)."""
+    env = Environment(supply_pressure=101325.0 + supply_gauge)
+    params = GripperParams(env=env, close_chamber=rigid_chamber(volume, n, **chamber),
+                           inlet=valve, exhaust=valve)
+    return GripperPlant(params, numerics or Numerics(step=1e-5))
+
+
+def run(plant, commands, t_end, h):
+    """Step the plant to t_end with macro step h, applying {t: {input: value}} at those times."""
+    t, out = 0.0, []
+    n = round(t_end / h)
+    for i in range(n):
+        t = i * h
+        for name, value in commands.get(round(t / h), {}).items():
+            plant.set_input(name, value)
+        plant.do_step(t, h)
+        out.append((t + h, plant.x.copy()))
+    return out
+
+
+def with_valve(valve, **kw):
+    return replace(valve, **kw)
