@@ -71,11 +71,16 @@ def build(script, out_dir, project_files=(), variables=None, outputs_feed_throug
 
 
 def patch_model_description(fmu, variables, outputs_feed_through=True):
-    """Add units, descriptions and (optionally) empty output dependencies to ``fmu``'s modelDescription.xml."""
+    """Add units, descriptions, min/max and (optionally) empty output dependencies to ``fmu``'s modelDescription.xml.
+
+    ``variables`` maps names to ``(unit, description)`` or to a dict with keys unit, description, min, max.
+    """
     fmu = Path(fmu)
+    variables = {name: v if isinstance(v, dict) else {"unit": v[0], "description": v[1]}
+                 for name, v in variables.items()}
     with zipfile.ZipFile(fmu) as z:
         root = ET.fromstring(z.read("modelDescription.xml"))
-    units = sorted({unit for unit, _ in variables.values() if unit})
+    units = sorted({v["unit"] for v in variables.values() if v.get("unit")})
     unknown = [u for u in units if u not in SI_UNITS]
     if unknown:
         raise ConfigError(f"unit {unknown[0]!r} is not in cosim.fmu_build.SI_UNITS; add its base-unit exponents")
@@ -87,12 +92,16 @@ def patch_model_description(fmu, variables, outputs_feed_through=True):
         after = root.find("CoSimulation")
         root.insert(list(root).index(after) + 1, definitions)
     for var in root.iter("ScalarVariable"):
-        unit, description = variables.get(var.get("name"), (None, None))
-        if description:
-            var.set("description", description)
+        info = variables.get(var.get("name"), {})
+        if info.get("description"):
+            var.set("description", info["description"])
         typed = var[0]
-        if unit and typed.tag == "Real":
-            typed.set("unit", unit)
+        if typed.tag == "Real":
+            if info.get("unit"):
+                typed.set("unit", info["unit"])
+            for key in ("min", "max"):
+                if info.get(key) is not None:
+                    typed.set(key, repr(float(info[key])))
     if not outputs_feed_through:
         for unknown_ in root.findall("ModelStructure/Outputs/Unknown"):
             unknown_.set("dependencies", "")
@@ -124,14 +133,15 @@ def build_fmu(out_dir, finger="rom"):
 
     if finger not in FINGERS:
         raise ConfigError(f"finger = {finger!r} is not allowed: one of {', '.join(FINGERS)}")
-    fmu_slave.check_finger(finger)          # refuses a finger model the plant cannot build, before any work
+    try:
+        spec = fmu_slave.interface_spec(finger)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from exc
     package = Path(plant_models.__file__).parent
-    fmu = build(Path(fmu_slave.__file__), out_dir, project_files=[package],
-                variables={name: (v.unit, v.description) for name, v in fmu_slave.VARIABLES.items()},
-                outputs_feed_through=False,
-                resources={fmu_slave.OPTIONS_FILE: json.dumps({"finger": finger})})
+    fmu = build(Path(fmu_slave.__file__), out_dir, project_files=[package], variables=fmu_slave.variable_table(spec),
+                outputs_feed_through=False, resources={fmu_slave.OPTIONS_FILE: json.dumps(spec, indent=1)})
     target = Path(out_dir) / "GripperPlant.fmu"
-    if fmu != target:
+    if fmu.resolve() != target.resolve():
         shutil.move(fmu, target)
     return target
 

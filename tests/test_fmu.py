@@ -1,0 +1,275 @@
+"""GripperPlant.fmu: built with pythonfmu from plant_models, valid, in SI with units, rollback-able, readable errors,
+and the same numbers as the in-process plant, here and in a fresh Python environment."""
+
+import json
+import logging
+import subprocess
+import sys
+import textwrap
+import zipfile
+
+import numpy as np
+import pytest
+from fmpy import read_model_description
+
+from cosim.blocks import FmuBlock, PythonBlock
+from cosim.errors import ConfigError, InterfaceError
+from cosim.fmu_build import build_fmu, validate
+from cosim.master import Diagram, Master, MasterSettings
+from plant_models.gripper import GripperParams, GripperPlant, Numerics
+
+H = 1e-3          # communication step of the snap scenario, s
+T_OPEN = 0.1      # the inlet valve opens, s (scenes/pneumatic_snap.toml)
+T_STOP = 0.16     # the finger is closed by about 0.15 s at 150 kPa
+
+
+@pytest.fixture(scope="module")
+def fmu(tmp_path_factory):
+    return build_fmu(tmp_path_factory.mktemp("fmu"), finger="rom")
+
+
+class ValveSchedule:
+    """The snap scenario's commands: the inlet valve opens at T_OPEN; a sampled block, so the command computed at
+    t_n holds over [t_n, t_n+1), as in the direct loop below."""
+
+    INPUTS = ()
+    OUTPUTS = ("inlet", "closed")
+
+    def __init__(self):
+        self.t = 0.0
+
+    def set_input(self, name, value):
+        raise KeyError(name)
+
+    def output(self, name):
+        return (1.0 if self.t >= T_OPEN - 1e-12 else 0.0) if name == "inlet" else 0.0
+
+    def do_step(self, t, h):
+        self.t = t
+
+
+def snap_in_master(plant_block):
+    d = Diagram()
+    d.add(PythonBlock("cmd", ValveSchedule(), sample_time=H))
+    d.add(plant_block)
+    d.connect("cmd.inlet", "plant.inlet_valve_cmd")
+    for port in ("exhaust_valve_cmd", "release_inlet_valve_cmd", "release_exhaust_valve_cmd"):
+        d.connect("cmd.closed", f"plant.{port}")
+    record = ("plant.chamber_pressure", "plant.finger_gap", "plant.finger_closed")
+    return Master(d, MasterSettings(step=H, stop_time=T_STOP, record=record)).run()
+
+
+def snap_direct():
+    """The plant stepped by hand at the same communication step: the reference for every FMU run."""
+    plant = GripperPlant(GripperParams(), Numerics())
+    pressure, gap = [plant.output("chamber_pressure")], [plant.output("finger_gap")]
+    for n in range(round(T_STOP / H)):
+        t = n * H
+        plant.set_input("inlet_valve_cmd", 1.0 if t >= T_OPEN - 1e-12 else 0.0)
+        plant.do_step(t, H)
+        pressure.append(plant.output("chamber_pressure"))
+        gap.append(plant.output("finger_gap"))
+    return np.array(pressure), np.array(gap)
+
+
+@pytest.fixture(scope="module")
+def direct():
+    return snap_direct()
+
+
+def test_fmu_passes_fmpy_validate(fmu):
+    assert validate(fmu) == []
+
+
+def test_variables_are_si_with_units_and_descriptions(fmu):
+    md = read_model_description(str(fmu))
+    v = {x.name: x for x in md.modelVariables}
+    required = {  # name: (causality, type, unit), from the issue
+        "inlet_valve_cmd": ("input", "Real", "1"), "exhaust_valve_cmd": ("input", "Real", "1"),
+        "supply_pressure": ("parameter", "Real", "Pa"), "chamber_dead_volume": ("parameter", "Real", "m3"),
+        "inlet_sonic_conductance": ("parameter", "Real", "m3/(s.Pa)"),
+        "inlet_critical_ratio": ("parameter", "Real", "1"), "payload_mass": ("parameter", "Real", "kg"),
+        "chamber_pressure": ("output", "Real", "Pa"), "finger_gap": ("output", "Real", "m"),
+        "finger_closed": ("output", "Boolean", None), "air_mass_used": ("output", "Real", "kg"),
+        "valve_energy": ("output", "Real", "J"), "payload_held": ("output", "Boolean", None),
+    }
+    for name, (causality, kind, unit) in required.items():
+        assert (v[name].causality, v[name].type, v[name].unit) == (causality, kind, unit), name
+    for name in ("inlet_valve_cmd", "exhaust_valve_cmd"):
+        assert (float(v[name].min), float(v[name].max)) == (0.0, 1.0)
+    # every plant port is there; every variable is described; every unit is defined
+    assert set(GripperPlant.INPUTS) <= {n for n, x in v.items() if x.causality == "input"}
+    assert set(GripperPlant.OUTPUTS) == {n for n, x in v.items() if x.causality == "output"}
+    defined = {u.name for u in md.unitDefinitions}
+    for x in md.modelVariables:
+        assert x.description, x.name
+        if x.type == "Real":
+            assert x.unit in defined, x.name
+        if x.causality == "output":
+            assert x.initial == "exact", x.name
+    for name, (unit, _) in GripperPlant.OUTPUTS.items():
+        assert v[name].unit == (unit if v[name].type == "Real" else None), name
+    # start values are the plant's defaults; supply gauge in the FMU, absolute in the plant
+    p = GripperParams()
+    assert float(v["supply_pressure"].start) == pytest.approx(p.env.supply_pressure - p.env.atmosphere_pressure)
+    assert float(v["chamber_dead_volume"].start) == p.close_chamber.dead_volume
+    assert float(v["inlet_sonic_conductance"].start) == p.inlet.sonic_conductance
+    assert md.coSimulation.canGetAndSetFMUstate
+    assert all(u.dependencies == [] for u in md.outputs)     # no direct feedthrough: outputs change in doStep
+
+
+def test_fmu_ships_the_plant_models_source_it_was_built_from(fmu):
+    import plant_models.gripper as gripper
+
+    with zipfile.ZipFile(fmu) as z:
+        shipped = z.read("resources/plant_models/gripper.py").decode()
+    with open(gripper.__file__) as f:
+        assert shipped == f.read()
+
+
+def test_fmu_in_master_matches_the_in_process_plant(fmu, direct):
+    # Same code, same communication step, same inputs: the FMU adds only the FMI calls, so the results agree to
+    # round-off; 1e-9 relative (of the 150 kPa supply and the open gap) is the issue's bound.
+    pressure, gap = direct
+    r = snap_in_master(FmuBlock("plant", fmu))
+    np.testing.assert_allclose(r["plant.chamber_pressure"], pressure, rtol=1e-9, atol=1e-9 * 150e3)
+    np.testing.assert_allclose(r["plant.finger_gap"], gap, rtol=1e-9, atol=1e-9 * gap[0])
+    # and the scenario is a real snap: pressure up from 0 to the supply, the gap closed by the end
+    assert pressure[0] == 0.0 and pressure[-1] > 0.95 * 150e3
+    assert not r["plant.finger_closed"][0] and r["plant.finger_closed"][-1]
+    # the in-process block under the same master gives the same as well
+    r_py = snap_in_master(PythonBlock("plant", GripperPlant()))
+    np.testing.assert_allclose(r_py["plant.chamber_pressure"], pressure, rtol=1e-9, atol=1e-9 * 150e3)
+
+
+def test_fmu_state_restores_the_whole_plant(fmu):
+    # Mid-fill at 0.104 s the inlet command is in the valve's dead-time line, the finger is moving and the coil
+    # energy grows: a state restored from there and stepped again must reproduce every output bit for bit, which
+    # pythonfmu's own state (registered variables only) would not.
+    block = FmuBlock("plant", fmu)
+    block.initialize(0.0)
+    try:
+        names = list(block.outputs)
+        block.set_inputs(["inlet_valve_cmd", "exhaust_valve_cmd", "release_inlet_valve_cmd",
+                          "release_exhaust_valve_cmd"], [0.0, 0.0, 0.0, 0.0])
+        t = 0.0
+        for _ in range(100):
+            block.do_step(t, H)
+            t += H
+        block.set_input("inlet_valve_cmd", 1.0)
+        for _ in range(4):
+            block.do_step(t, H)
+            t += H
+        state = block.get_state()
+        runs = []
+        for _ in range(2):
+            block.set_state(state)
+            for k in range(10):
+                block.do_step(t + k * H, H)
+            runs.append(block.get_outputs(names))
+        block.release_state(state)
+    finally:
+        block.terminate()
+    assert runs[0] == runs[1]
+    assert runs[0][names.index("chamber_pressure")] > 10e3      # it was filling: the runs are not trivially equal
+
+
+def test_bad_parameter_reaches_the_importer_as_a_logged_error(fmu, caplog):
+    d = Diagram()
+    d.add(FmuBlock("plant", fmu, parameters={"supply_pressure": -2e5}))
+    for port in d.blocks["plant"].inputs:
+        d.fix(f"plant.{port}", 0.0)
+    with caplog.at_level(logging.INFO, logger="cosim.fmu.plant"):
+        with pytest.raises(InterfaceError, match=r"\[error/logStatusError\] parameter supply_pressure = -200000.0 Pa "
+                                                 r"is not allowed: must be in \[0.0, 1000000.0\] Pa"):
+            Master(d, MasterSettings(step=H, stop_time=0.01)).run()
+    assert any(r.levelno == logging.ERROR and "supply_pressure = -200000.0 Pa" in r.getMessage()
+               for r in caplog.records if r.name == "cosim.fmu.plant")
+
+
+def test_unknown_finger_and_parameter_are_refused(fmu, tmp_path):
+    with pytest.raises(ConfigError, match=r"finger = 'beam' is not allowed: one of rom, pymunk"):
+        build_fmu(tmp_path, finger="beam")
+    with pytest.raises(ConfigError, match=r"'suply_pressure' = 100000.0 is not a variable .*did you mean 'supply_pressure'"):
+        FmuBlock("plant", fmu, parameters={"suply_pressure": 1e5})
+
+
+# --- a fresh Python environment ---------------------------------------------------------------------------------
+FRESH_SCRIPT = textwrap.dedent("""
+    import json, shutil, sys, tempfile
+    from ctypes import byref
+    from fmpy import extract, read_model_description
+    from fmpy.fmi1 import calloc, free
+    from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                           fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+    from fmpy.logging import addLoggerProxy
+
+    fmu, T_OPEN, H, N = sys.argv[1], float(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4])
+    md = read_model_description(fmu)
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    log = []
+    cb = fmi2CallbackFunctions()
+    cb.logger = fmi2CallbackLoggerTYPE(lambda env, inst, status, cat, msg: log.append(
+        [status, (cat or b"").decode(), msg.decode()]))
+    cb.allocateMemory, cb.freeMemory = fmi2CallbackAllocateMemoryTYPE(calloc), fmi2CallbackFreeMemoryTYPE(free)
+    addLoggerProxy(byref(cb))
+    unzipdir = tempfile.mkdtemp()
+    extract(fmu, unzipdir)
+    s = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier=md.coSimulation.modelIdentifier)
+    out = {"log": log, "pressure": [], "gap": [], "error": None}
+    try:
+        s.instantiate(callbacks=cb, loggingOn=True)
+        s.setupExperiment(startTime=0.0)
+        s.enterInitializationMode()
+        s.exitInitializationMode()
+        p, g = vr["chamber_pressure"], vr["finger_gap"]
+        out["pressure"].append(s.getReal([p])[0]); out["gap"].append(s.getReal([g])[0])
+        for n in range(N):
+            t = n * H
+            s.setReal([vr["inlet_valve_cmd"]], [1.0 if t >= T_OPEN - 1e-12 else 0.0])
+            s.doStep(t, H)
+            out["pressure"].append(s.getReal([p])[0]); out["gap"].append(s.getReal([g])[0])
+    except Exception as exc:
+        out["error"] = str(exc)
+    print(json.dumps(out))
+""")
+
+
+def _fresh(python, fmu, script):
+    done = subprocess.run([str(python), str(script), str(fmu), str(T_OPEN), str(H), str(round(T_STOP / H))],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def _pip(python, *packages):
+    # pip of this environment installs into the fresh one (`pip --python`), which saves ensurepip's time
+    subprocess.run([sys.executable, "-m", "pip", "--python", str(python), "install", "-q", *packages],
+                   check=True, capture_output=True, timeout=600)
+
+
+@pytest.mark.venv
+def test_fmu_runs_in_a_fresh_environment_after_the_documented_install(fmu, direct, tmp_path):
+    # A venv of the base interpreter with nothing of this project in it. The importer (fmpy) is installed with the
+    # packages it needs to load an FMU (attrs, lxml, numpy; not its code-generation extras). First the FMU's own
+    # dependency scipy is missing: the FMU must say so through the FMI logger. Then the install step of docs/fmu.md,
+    # after which the FMU, running the plant_models source shipped inside it, reproduces the in-process run.
+    from plant_models.fmu_slave import REQUIREMENTS
+
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(tmp_path / "env")], check=True)
+    python = tmp_path / "env" / "bin" / "python"
+    _pip(python, "--no-deps", "fmpy==0.3.32", "attrs", "lxml", "numpy>=1.26,<3")
+    script = tmp_path / "run_fmu.py"
+    script.write_text(FRESH_SCRIPT)
+    first = _fresh(python, fmu, script)
+    assert "fmi2EnterInitializationMode failed" in first["error"]
+    errors = [m for status, cat, m in first["log"] if status == 3 and cat == "logStatusError"]
+    assert errors, first["log"]
+    assert "No module named 'scipy'" in errors[0] and "pip install 'numpy>=1.26,<3' 'scipy>=1.11,<2'" in errors[0]
+
+    _pip(python, *REQUIREMENTS)                          # docs/fmu.md: pip install "numpy>=1.26,<3" "scipy>=1.11,<2"
+    second = _fresh(python, fmu, script)
+    assert second["error"] is None, second
+    pressure, gap = direct
+    np.testing.assert_allclose(second["pressure"], pressure, rtol=1e-9, atol=1e-9 * 150e3)
+    np.testing.assert_allclose(second["gap"], gap, rtol=1e-9, atol=1e-9 * gap[0])
