@@ -1,0 +1,663 @@
+"""The hair-clip fingers as planar pymunk chains: geometry, static equilibrium, stable sub-stepped stepping.
+
+Each finger's ribbon (natural length ``L = 2 l``) is a chain of ``N`` rigid segments of length ``a = L / N`` joined
+by pivots; the bending joints are ``DampedRotarySpring`` s of stiffness ``k = EI / a`` (``2 EI / a`` between a
+clamped end and its mount: the half segment next to the wall) with Kelvin-Voigt damping ``c = tau k``. Both ends are
+pinned to the gripper's base, the chord ``c = L - D`` apart (the prestress), the chord tilted inward by ``tilt``.
+
+Angle coordinates: segment ``i`` makes the angle ``theta_i`` with the chord, positive toward the finger's open side
+(``+w``). The stress-free ribbon carries a small seeded imperfection ``psi0(s)`` (a smooth angle profile), so the
+chain leaves its symmetric path as a real ribbon does. The chain math in angle coordinates (stiffness matrix, end
+constraint, static equilibrium, linear modes) lives here; ``chain_reference`` integrates the same chain in these
+coordinates as an independent check of the pymunk model.
+
+pymunk is imported only when a :class:`PymunkFingers` is built.
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from cosim.errors import ConfigError, NumericalError
+from plant_models.ribbon import RIBBON_PNEUMATIC, RibbonParams, open_deflection
+
+
+@dataclass(frozen=True)
+class ChainParams:
+    """Discretisation and numerics of the pymunk chain (SI)."""
+
+    N: int = 16                     # segments per ribbon (even: a node sits at the middle)
+    imperfection: float = 1e-3      # peak of the stress-free angle imperfection psi0, rad (assumed: laser-cut sheet)
+    seed: int = 0                   # seed of the imperfection's shape
+    loss_factor: float = 0.02       # PETG tan(delta); Kelvin-Voigt time tau = loss_factor / omega_1 (assumed, DMA)
+    dt: float | None = None         # forced pymunk step, s (None: stable_step())
+    step_safety: float = 0.5        # dt <= step_safety / omega_max (facts.md: pymunk chain stable below ~1/omega)
+    pad_thickness: float = 1.0e-3   # silicone coating per side, m (assumed: 1 mm Ecoflex 10 sheet, paper III)
+    pad_friction: float = 1.0       # pad-payload friction coefficient (assumed: silicone on plastic, paper III)
+    pad_extent: float = 0.5         # coated (colliding) part of the ribbon, centred on the middle, fraction of 2l
+                                    # (assumed: the gripping face; the uncoated ends carry no collision shape)
+    gravity: float = 9.81           # m/s^2, along -y of the world (the fingers hang down from the base)
+    collision_slop: float = 2e-5    # allowed contact overlap, m (pymunk's default 0.1 is 10 cm in SI)
+    iterations: int = 10            # pymunk solver iterations
+    energy_limit: float = 10.0      # blow-up when energy > energy_limit * (initial energy + work done + 1 mJ)
+
+    def validate(self):
+        if self.N < 4 or self.N % 2:
+            raise ConfigError(f"chain.N = {self.N}: must be an even integer >= 4")
+        if not 0.0 <= self.imperfection < 0.1:
+            raise ConfigError(f"chain.imperfection = {self.imperfection} rad: allowed 0 <= value < 0.1")
+        if self.dt is not None and not self.dt > 0.0:
+            raise ConfigError(f"chain.dt = {self.dt} s: must be > 0 (or None for the stable step)")
+        if not 0.0 < self.step_safety <= 1.0:
+            raise ConfigError(f"chain.step_safety = {self.step_safety}: allowed 0 < value <= 1")
+        if not 0.0 < self.pad_extent <= 1.0:
+            raise ConfigError(f"chain.pad_extent = {self.pad_extent}: allowed 0 < value <= 1")
+        if self.pad_thickness < 0.0 or self.pad_friction < 0.0 or self.collision_slop < 0.0:
+            raise ConfigError("chain.pad_thickness, pad_friction and collision_slop must be >= 0")
+        return self
+
+
+# ---- the discrete chain in angle coordinates -----------------------------------------------------------------------
+
+class ChainGeometry:
+    """Stiffness, rest angles and end constraint of one discrete ribbon in angle coordinates (SI)."""
+
+    def __init__(self, ribbon: RibbonParams, chain: ChainParams):
+        chain.validate()
+        if ribbon.ends not in ("clamped", "pinned"):
+            raise ConfigError(f"ribbon.ends = {ribbon.ends!r}: allowed 'clamped' or 'pinned'")
+        self.ribbon, self.chain = ribbon, chain
+        N = chain.N
+        self.N, self.mid = N, N // 2
+        self.a = ribbon.length / N
+        self.c = ribbon.chord
+        self.m = ribbon.rho * ribbon.area * self.a            # segment mass, kg
+        self.J = self.m * self.a ** 2 / 12.0                   # segment moment about its centre (a rod), kg m^2
+        k = ribbon.EI / self.a
+        clamped = ribbon.ends == "clamped"
+        # Difference operator: rows are joints (clamp, interior..., clamp); U = 1/2 sum k_j ((Dtheta)_j - phi_j)^2.
+        rows, kj = [], []
+        if clamped:
+            rows.append(np.eye(N)[0]); kj.append(2.0 * k)
+        for j in range(N - 1):
+            r = np.zeros(N); r[j], r[j + 1] = -1.0, 1.0
+            rows.append(r); kj.append(k)
+        if clamped:
+            rows.append(np.eye(N)[N - 1]); kj.append(2.0 * k)
+        self.Dop = np.array(rows)
+        self.kj = np.array(kj)
+        self.K = self.Dop.T @ (self.kj[:, None] * self.Dop)
+        self.psi0 = self._imperfection()
+        self.phi = self.Dop @ self.psi0                        # rest angles of the joints, rad
+        self.b_phi = self.Dop.T @ (self.kj * self.phi)         # generalized force of the rest angles
+        self.mid_mask = (np.arange(N) < self.mid).astype(float)
+
+    def _imperfection(self):
+        """Stress-free segment angles: chain.imperfection * a seeded mix of sin(n pi s / L), n = 1..3, peak 1."""
+        s = (np.arange(self.N) + 0.5) / self.N
+        fine = np.linspace(0.0, 1.0, 2001)
+        coef = np.random.default_rng(self.chain.seed).standard_normal(3)
+        shape = lambda x: sum(cn * np.sin((n + 1) * np.pi * x) for n, cn in enumerate(coef))
+        peak = np.max(np.abs(shape(fine)))
+        return self.chain.imperfection * shape(s) / peak
+
+    # generalized quantities --------------------------------------------------------------------------------------
+    def elastic_energy(self, theta):
+        e = self.Dop @ theta - self.phi
+        return 0.5 * float(np.sum(self.kj * e * e))
+
+    def constraint(self, theta):
+        """End-node position minus (c, 0), m."""
+        return self.a * np.array([np.sum(np.cos(theta)) - self.c / self.a, np.sum(np.sin(theta))])
+
+    def constraint_jacobian(self, theta):
+        return self.a * np.vstack([-np.sin(theta), np.cos(theta)])
+
+    def middle(self, theta, omega=None):
+        """Middle deflection w (m) and, given omega, its rate (m/s)."""
+        w = self.a * float(np.sum(np.sin(theta[:self.mid])))
+        if omega is None:
+            return w
+        return w, self.a * float(np.sum(np.cos(theta[:self.mid]) * omega[:self.mid]))
+
+    def nodes(self, theta):
+        """Node positions (N + 1, 2) in the chord frame, m."""
+        steps = self.a * np.column_stack([np.cos(theta), np.sin(theta)])
+        return np.vstack([np.zeros(2), np.cumsum(steps, axis=0)])
+
+    def initial_shape(self, side=+1.0):
+        """First-buckling-mode angles of the continuous ribbon (a starting guess), rad."""
+        r, L = self.ribbon, self.ribbon.length
+        s = (np.arange(self.N) + 0.5) * self.a
+        w0 = open_deflection(r)
+        if r.ends == "clamped":
+            slope = w0 * math.pi / L * np.sin(2.0 * math.pi * s / L)
+        else:
+            slope = w0 * math.pi / L * np.cos(math.pi * s / L)
+        return side * np.arctan(slope)
+
+    # statics -----------------------------------------------------------------------------------------------------
+    def equilibrium(self, theta_guess, force=0.0, w_target=None, lam=(0.0, 0.0), tol=1e-11, max_iter=60):
+        """Static equilibrium by Newton on the KKT system.
+
+        With ``w_target`` the middle is held at that deflection and the returned force is the push that holds it
+        (N along +w); else the push ``force`` is given. Returns (theta, force, lam) with lam the end reaction (N).
+        """
+        N, a = self.N, self.a
+        th = np.array(theta_guess, dtype=float)
+        lam = np.array(lam, dtype=float)
+        F = float(force)
+        held = w_target is not None
+        n = N + 2 + (1 if held else 0)
+        for _ in range(max_iter):
+            cos, sin = np.cos(th), np.sin(th)
+            G = a * np.vstack([-sin, cos])
+            dw = a * cos * self.mid_mask
+            R = self.K @ th - self.b_phi - G.T @ lam - F * dw
+            res = [R, self.constraint(th)]
+            A = np.zeros((n, n))
+            A[:N, :N] = self.K + np.diag(a * (lam[0] * cos + lam[1] * sin) + F * a * sin * self.mid_mask)
+            A[:N, N:N + 2] = -G.T
+            A[N:N + 2, :N] = G
+            if held:
+                A[:N, N + 2] = -dw
+                A[N + 2, :N] = dw
+                res.append([self.middle(th) - w_target])
+            r = np.concatenate(res)
+            step = np.linalg.solve(A, -r)
+            th += step[:N]
+            lam += step[N:N + 2]
+            if held:
+                F += step[N + 2]
+            if np.max(np.abs(step[:N])) < tol and np.max(np.abs(r[N:])) < 1e-9:
+                return th, F, lam
+        raise NumericalError(f"chain equilibrium did not converge (N = {N}, w_target = {w_target}, force = {F})")
+
+    def open_state(self, side=+1.0):
+        """The stable state on ``side`` (+1 open, -1 closed) with no push: (theta, lam)."""
+        guess = self.initial_shape(side)
+        th, _, lam = self.equilibrium(guess, lam=(self.ribbon.buckling_load(0), 0.0))
+        return th, lam
+
+    def stiffness_at(self, theta, lam, force=0.0):
+        """Tangent stiffness in angle coordinates at an equilibrium (elastic plus geometric), N m/rad."""
+        a = self.a
+        return self.K + np.diag(a * (lam[0] * np.cos(theta) + lam[1] * np.sin(theta))
+                                + force * a * np.sin(theta) * self.mid_mask)
+
+    def mass_matrix(self, theta):
+        """Mass matrix in angle coordinates, kg m^2: M_ik = m a^2 B_ik cos(theta_i - theta_k) (+ J on the diagonal)."""
+        return self.m * self.a ** 2 * self.B * np.cos(theta[:, None] - theta[None, :])
+
+    @property
+    def B(self):
+        """Inertia weights: centre of segment s moves by a (sum_{k<s} dtheta_k) + a/2 dtheta_s; plus 1/12 (rod)."""
+        if not hasattr(self, "_B"):
+            W = np.tril(np.ones((self.N, self.N)), -1) + 0.5 * np.eye(self.N)
+            self._B = W.T @ W + np.eye(self.N) / 12.0
+        return self._B
+
+    def modes(self, theta, lam, force=0.0):
+        """Angular frequencies (rad/s, ascending) of the constrained chain linearised at an equilibrium."""
+        G = self.constraint_jacobian(theta)
+        Z = np.linalg.svd(G)[2][2:].T                          # null space of the end constraint
+        Kz = Z.T @ self.stiffness_at(theta, lam, force) @ Z
+        Mz = Z.T @ self.mass_matrix(theta) @ Z
+        Lc = np.linalg.cholesky(Mz)
+        Li = np.linalg.inv(Lc)
+        ev = np.linalg.eigvalsh(Li @ Kz @ Li.T)
+        return np.sqrt(np.maximum(ev, 0.0))
+
+    def damping_time(self, theta, lam):
+        """Kelvin-Voigt time tau = loss_factor / omega_1 at the open state, s."""
+        return self.chain.loss_factor / self.modes(theta, lam)[0]
+
+    def force_path(self, w_values, theta_start):
+        """Push force (N along +w) that holds the middle at each w (displacement control), with the shapes."""
+        th, F, lam = theta_start, 0.0, np.zeros(2)
+        forces, shapes = [], []
+        for w in w_values:
+            th, F, lam = self.equilibrium(th, force=F, w_target=float(w), lam=lam)
+            forces.append(F)
+            shapes.append(th.copy())
+        return np.array(forces), shapes
+
+    def snap_point(self, samples=200):
+        """Limit point of the open well under a closing push: (snap force > 0 in N, w at the limit in m).
+
+        The force-controlled snap force is the largest closing push along the displacement-controlled path from the
+        open state toward the middle; refined by a parabola through the three samples around the peak.
+        """
+        th0, _ = self.open_state(+1.0)
+        w0 = self.middle(th0)
+        ws = np.linspace(w0, 0.0, samples)
+        F, _ = self.force_path(ws, th0)
+        i = int(np.argmin(F))                                  # closing push is negative
+        if 0 < i < samples - 1:
+            f0, f1, f2 = F[i - 1], F[i], F[i + 1]
+            den = f0 - 2.0 * f1 + f2
+            x = 0.5 * (f0 - f2) / den if den != 0.0 else 0.0
+            h = ws[1] - ws[0]
+            return float(-(f1 - 0.25 * (f0 - f2) * x)), float(ws[i] + x * h)
+        return float(-F[i]), float(ws[i])
+
+
+def stable_step(geom: ChainGeometry):
+    """Largest stable pymunk step for the chain: step_safety / omega_max at the open state, s."""
+    th, lam = geom.open_state(+1.0)
+    return geom.chain.step_safety / geom.modes(th, lam)[-1]
+
+
+# ---- the pymunk fingers --------------------------------------------------------------------------------------------
+
+class _Finger:
+    """One ribbon in the pymunk space: its bodies and the map between them and the angle coordinates."""
+
+    def __init__(self, pymunk, space, base, geom, theta, side, tau, group):
+        r, chain = geom.ribbon, geom.chain
+        self.geom, self.side = geom, side
+        ct, st = math.cos(r.tilt), math.sin(r.tilt)
+        self.p0 = np.array([side * 0.5 * r.L_f, 0.0])          # base node, in the base body's frame
+        self.d = np.array([-side * st, -ct])                   # chord direction (the finger hangs down)
+        self.n = np.array([side * ct, -st])                    # open side (+w), away from the other finger
+        self.angle_d = math.atan2(self.d[1], self.d[0])
+        a = geom.a
+        self.half = (0.5 * a, 0.0)
+        self.radius = 0.5 * r.t + chain.pad_thickness
+        self.bodies, self.shapes = [], []
+        nodes = geom.nodes(theta)
+        for i in range(geom.N):
+            b = pymunk.Body(geom.m, geom.J)
+            b.position = tuple(self.world(0.5 * (nodes[i] + nodes[i + 1])))
+            b.angle = self.world_angle(theta[i])
+            self.bodies.append(b)
+            if abs((i + 0.5) / geom.N - 0.5) < 0.5 * chain.pad_extent:
+                s = pymunk.Segment(b, (-0.5 * a, 0.0), (0.5 * a, 0.0), self.radius)
+                s.friction = chain.pad_friction
+                s.filter = pymunk.ShapeFilter(group=group)
+                self.shapes.append(s)
+        space.add(*self.bodies, *self.shapes)
+        joints = [pymunk.PivotJoint(base, self.bodies[0], tuple(self.p0), (-0.5 * a, 0.0)),
+                  pymunk.PivotJoint(base, self.bodies[-1], tuple(self.p0 + geom.c * self.d), (0.5 * a, 0.0))]
+        joints += [pymunk.PivotJoint(self.bodies[i], self.bodies[i + 1], self.half, (-0.5 * a, 0.0))
+                   for i in range(geom.N - 1)]
+        # Bending joints in the order of geom.Dop's rows; pymunk's relative angle is a.angle - b.angle, so the rest
+        # angle is that difference in the stress-free shape psi0.
+        pairs = [(self.bodies[i], self.bodies[i + 1]) for i in range(geom.N - 1)]
+        if r.ends == "clamped":
+            pairs = [(base, self.bodies[0])] + pairs + [(base, self.bodies[-1])]
+        psi_angle = {id(b): self.world_angle(p) for b, p in zip(self.bodies, geom.psi0)}
+        psi_angle[id(base)] = 0.0
+        for (ba, bb), k in zip(pairs, geom.kj):
+            rest = psi_angle[id(ba)] - psi_angle[id(bb)]
+            joints.append(pymunk.DampedRotarySpring(ba, bb, rest, float(k), float(tau * k)))
+        space.add(*joints)
+        self.base = base
+        self.mid_body = self.bodies[geom.mid - 1]
+
+    def world(self, p):
+        """Chord-frame point (x along the chord, y along +w) to the base body's frame, m."""
+        return self.p0 + p[0] * self.d + p[1] * self.n
+
+    def world_angle(self, theta):
+        return self.angle_d + self.side * theta
+
+    def middle(self, base_state=None):
+        """(w, w_dot) of the middle node relative to the base, m and m/s; remembers the lever arm for push().
+
+        ``base_state`` = (x, y, vx, vy) of the base if the caller tracks it (saves four pymunk reads per call).
+        """
+        b = self.mid_body
+        ang = b.angle
+        ha = self.half[0]
+        rx, ry = ha * math.cos(ang), ha * math.sin(ang)
+        self._lever = (rx, ry)
+        (px, py), (vx, vy), om = b.position, b.velocity, b.angular_velocity
+        if base_state is None:
+            (bx, by), (bvx, bvy) = self.base.position, self.base.velocity
+        else:
+            bx, by, bvx, bvy = base_state
+        nx, ny = self.n
+        w = (px + rx - bx - self.p0[0]) * nx + (py + ry - by - self.p0[1]) * ny
+        return w, (vx - om * ry - bvx) * nx + (vy + om * rx - bvy) * ny
+
+    def push(self, F):
+        """Apply F (N along +w) at the middle node (call after middle()); pymunk clears it after every step."""
+        fx, fy = F * self.n[0], F * self.n[1]
+        rx, ry = self._lever
+        b = self.mid_body
+        b.force = (fx, fy)
+        b.torque = rx * fy - ry * fx
+
+    def theta(self):
+        return np.array([self.side * (b.angle - self.angle_d) for b in self.bodies])
+
+    def kinetic_energy(self):
+        g = self.geom
+        return sum(0.5 * g.m * (b.velocity[0] ** 2 + b.velocity[1] ** 2) + 0.5 * g.J * b.angular_velocity ** 2
+                   for b in self.bodies)
+
+    def max_point_speed(self):
+        """Upper bound of the speed of any point of the ribbon, m/s."""
+        ha = 0.5 * self.geom.a
+        return max(math.hypot(*b.velocity) + abs(b.angular_velocity) * ha for b in self.bodies)
+
+
+class PymunkFingers:
+    """Two hair-clip fingers (or one, mirrored) as pymunk chains, for operator splitting with the pneumatic plant.
+
+    ``w``/``w_dot``: middle deflection from the chord and its rate (m, m/s, + toward open; the mean over the fingers);
+    ``gap``: centre-line gap between the ribbons' middles (m; the pads' surfaces are ``2 * pad_radius`` closer);
+    ``squeeze``: normal force of the fingers on the payload (N, mean per finger); ``payload_position`` (m);
+    ``payload_held``. ``mirrored``: True when one finger is simulated against its mirror plane (no payload).
+    """
+
+    def __init__(self, ribbon: RibbonParams = RIBBON_PNEUMATIC, chain: ChainParams = ChainParams(),
+                 payload=None, table=None, mirror=None, closed=False):
+        import pymunk
+        self.ribbon, self.chain = ribbon, chain
+        self.geom = geom = ChainGeometry(ribbon, chain)
+        theta_open, lam = geom.open_state(+1.0)
+        self.w_open = geom.middle(theta_open)
+        self.omega_max = geom.modes(theta_open, lam)[-1]
+        self.dt_stable = chain.step_safety / self.omega_max
+        if chain.dt is not None and chain.dt > self.dt_stable:
+            raise NumericalError(
+                f"chain.dt = {chain.dt:.3g} s is unstable for N = {chain.N} (omega_max = {self.omega_max:.4g} rad/s):"
+                f" the largest stable step is {self.dt_stable:.3g} s")
+        self.dt = chain.dt if chain.dt is not None else self.dt_stable
+        self.tau = geom.damping_time(theta_open, lam)
+        if mirror and payload is not None:
+            raise ConfigError("mirror = True with a payload: a payload is simulated between two fingers")
+        self.mirrored = payload is None if mirror is None else bool(mirror)
+        theta0 = geom.open_state(-1.0)[0] if closed else theta_open
+
+        space = pymunk.Space()
+        space.gravity = (0.0, -chain.gravity)
+        space.iterations = chain.iterations
+        space.collision_slop = chain.collision_slop
+        self.space = space
+        self.base = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
+        space.add(self.base)
+        sides = (-1,) if self.mirrored else (-1, +1)
+        self.fingers = [_Finger(pymunk, space, self.base, geom, theta0, s, self.tau, k + 1)
+                        for k, s in enumerate(sides)]
+        self.pad_radius = self.fingers[0].radius
+        self._min_radius = self.pad_radius
+        if self.mirrored:
+            wall = pymunk.Segment(self.base, (0.0, 0.01), (0.0, -ribbon.length), 0.0)
+            wall.friction = 0.0       # the mirror plane: the two middles move together, no sliding between them
+            space.add(wall)
+        self.payload = None
+        self.table = None
+        if payload is not None:
+            from plant_models.payload import add_payload, add_table
+            y_mid = -0.5 * ribbon.chord * math.cos(ribbon.tilt)
+            self.payload = add_payload(pymunk, space, payload, (0.0, y_mid + payload.height_offset))
+            self._min_radius = min(self._min_radius, self.payload.min_feature)
+            if table is not None:
+                self.table = add_table(pymunk, space, table, self.payload.bottom)
+        self.time = 0.0
+        self._last_dt = self.dt
+        self._work = 0.0
+        self._energy0 = self.energy()
+        self._slip_ref = None
+
+    # ---- outputs -------------------------------------------------------------------------------------------------
+    @property
+    def ws(self):
+        """(w, w_dot) of each simulated finger."""
+        return [f.middle() for f in self.fingers]
+
+    @property
+    def w(self):
+        return float(np.mean([m[0] for m in self.ws]))
+
+    @property
+    def w_dot(self):
+        return float(np.mean([m[1] for m in self.ws]))
+
+    @property
+    def gap(self):
+        """Centre-line gap between the middles of the two ribbons, m (the mirror image for one finger)."""
+        if self.mirrored:
+            f = self.fingers[0]
+            b = f.mid_body.local_to_world(f.half)
+            return float(2.0 * abs(b[0] - self.base.position[0]))
+        p = [f.mid_body.local_to_world(f.half) for f in self.fingers]
+        return float(math.hypot(p[1][0] - p[0][0], p[1][1] - p[0][1]))
+
+    @property
+    def squeeze(self):
+        """Mean normal force of a finger on the payload in the last pymunk step, N (0 without payload)."""
+        if self.payload is None:
+            return 0.0
+        total = [0.0]
+        finger_shapes = {id(s) for f in self.fingers for s in f.shapes}
+
+        def add(arb):
+            if any(id(s) in finger_shapes for s in arb.shapes):
+                imp = arb.total_impulse
+                total[0] += abs(imp[0] * arb.normal[0] + imp[1] * arb.normal[1])
+        self.payload.body.each_arbiter(add)
+        return total[0] / (self._last_dt * len(self.fingers)) if self.time > 0.0 else 0.0
+
+    @property
+    def payload_position(self):
+        """Payload centre relative to the gripper base, m (None without payload)."""
+        if self.payload is None:
+            return None
+        p, b = self.payload.body.position, self.base.position
+        return (p[0] - b[0], p[1] - b[1])
+
+    def mark_slip_reference(self):
+        """Remember the payload's position relative to the base; slip is measured from here."""
+        self._slip_ref = self.payload_position
+
+    @property
+    def slip(self):
+        """Drop of the payload relative to the base since mark_slip_reference(), m (0 before)."""
+        if self._slip_ref is None or self.payload is None:
+            return 0.0
+        return float(self._slip_ref[1] - self.payload_position[1])
+
+    def payload_on_table(self):
+        """Whether the payload touches the table."""
+        if self.table is None:
+            return False
+        touching = [False]
+        table_shape = self.table
+
+        def check(arb):
+            if table_shape in arb.shapes:
+                touching[0] = True
+        self.payload.body.each_arbiter(check)
+        return touching[0]
+
+    # ---- energy --------------------------------------------------------------------------------------------------
+    def elastic_energy(self):
+        return sum(self.geom.elastic_energy(f.theta()) for f in self.fingers)
+
+    def kinetic_energy(self):
+        ke = sum(f.kinetic_energy() for f in self.fingers)
+        if self.payload is not None:
+            b = self.payload.body
+            ke += 0.5 * b.mass * (b.velocity[0] ** 2 + b.velocity[1] ** 2) + 0.5 * b.moment * b.angular_velocity ** 2
+        return ke
+
+    def energy(self):
+        """Elastic plus kinetic energy of everything simulated, J."""
+        return self.elastic_energy() + self.kinetic_energy()
+
+    # ---- stepping ------------------------------------------------------------------------------------------------
+    def stable_step(self):
+        """The largest stable pymunk step: step_safety / omega_max, s."""
+        return self.dt_stable
+
+    def lift(self, speed):
+        """Move the gripper base up at ``speed`` (m/s; 0 stops it)."""
+        self.base.velocity = (0.0, float(speed))
+
+    def step(self, h, force_fn):
+        """Advance by h (s) in sub-steps no longer than the chain's step; force_fn(w, w_dot) -> push (N, along +w)."""
+        n = max(1, math.ceil(h / self.dt - 1e-9))
+        dt = h / n
+        self._last_dt = dt
+        space, fingers = self.space, self.fingers
+        # Tunnelling: shapes approaching each other by more than the sum of their radii in one step can pass through
+        # each other; for two pads (or a pad and its mirror plane) that is a point moving more than one pad radius
+        # per step. Every sub-step checks the middle (the fastest point of a snapping ribbon); the end of the outer
+        # step checks every segment's fastest point.
+        limit = self._min_radius / dt
+        (bx, by), (bvx, bvy) = self.base.position, self.base.velocity
+        for _ in range(n):
+            base_state = (bx, by, bvx, bvy)
+            for f in fingers:
+                w, wd = f.middle(base_state)
+                if not abs(wd) < limit:
+                    self._tunnel(abs(wd), dt)
+                F = force_fn(w, wd)
+                f.push(F)
+                self._work += abs(F * wd) * dt
+            space.step(dt)
+            self.time += dt
+            bx, by = bx + bvx * dt, by + bvy * dt       # a kinematic body moves by v dt per step
+        for f in fingers:
+            v = f.max_point_speed()
+            if not v < limit:
+                self._tunnel(v, dt)
+        self._check_energy()
+
+    def _tunnel(self, v, dt):
+        raise NumericalError(
+            f"pymunk fingers tunnel at t = {self.time:.6f} s: a point moves {v:.3g} m/s, {v * dt * 1e3:.3g} mm per"
+            f" step against a {self._min_radius * 1e3:.3g} mm contact radius; use a step below {dt:.3g} s")
+
+    def _check_energy(self):
+        E = self.energy()
+        bound = self.chain.energy_limit * (self._energy0 + self._work + self._lift_work() + 1e-3)
+        if not (math.isfinite(E) and E < bound):
+            raise NumericalError(f"pymunk fingers blew up at t = {self.time:.6f} s: energy {E:.4g} J > {bound:.4g} J"
+                                 f" (step {self._last_dt:.3g} s, stable up to {self.dt_stable:.3g} s)")
+
+    def _lift_work(self):
+        if self.payload is None:
+            return 0.0
+        return self.payload.body.mass * self.chain.gravity * max(0.0, self.base.position[1]) + 0.0
+
+    # ---- state ---------------------------------------------------------------------------------------------------
+    def _all_bodies(self):
+        bodies = [self.base] + [b for f in self.fingers for b in f.bodies]
+        if self.payload is not None:
+            bodies.append(self.payload.body)
+        return bodies
+
+    def get_state(self):
+        """Whole state: every body's position, angle and velocities, plus time and counters (a numpy array copy)."""
+        rows = [(b.position[0], b.position[1], b.angle, b.velocity[0], b.velocity[1], b.angular_velocity)
+                for b in self._all_bodies()]
+        extra = [self.time, self._work, np.nan if self._slip_ref is None else self._slip_ref[1],
+                 np.nan if self._slip_ref is None else self._slip_ref[0]]
+        return np.concatenate([np.array(rows, dtype=float).ravel(), extra])
+
+    def set_state(self, state):
+        bodies = self._all_bodies()
+        rows = np.asarray(state[:6 * len(bodies)], dtype=float).reshape(len(bodies), 6)
+        for b, (x, y, ang, vx, vy, om) in zip(bodies, rows):
+            b.position = (x, y)
+            b.angle = ang
+            b.velocity = (vx, vy)
+            b.angular_velocity = om
+        self.time, self._work, sy, sx = (float(v) for v in state[6 * len(bodies):])
+        self._slip_ref = None if math.isnan(sy) else (sx, sy)
+        for b in bodies:
+            self.space.reindex_shapes_for_body(b)
+
+    def touching_mirror(self):
+        """Whether the ribbon touches the other finger (its mirror plane when mirrored)."""
+        touching = [False]
+        other = None if self.mirrored else {id(s) for s in self.fingers[1].shapes}
+
+        def check(arb):
+            a, b = arb.shapes
+            if other is None:
+                touching[0] = touching[0] or a.body is self.base or b.body is self.base
+            else:
+                touching[0] = touching[0] or id(a) in other or id(b) in other
+        for b in self.fingers[0].bodies:
+            b.each_arbiter(check)
+        return touching[0]
+
+
+# ---- push protocols ------------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class PusherProtocol:
+    """A position-controlled pusher (the motor version's servo) driving the middle toward closed at constant speed.
+
+    Contact is one-sided: the pusher only pushes (stiff spring-damper while it overlaps the ribbon). Defaults:
+    AX-12A servo at its no-load 59 rev/min (paper III.B) on a 15 mm horn (assumed) -> 0.093 m/s.
+    """
+
+    speed: float = 59.0 / 60.0 * 2.0 * math.pi * 0.015     # m/s
+    stiffness: float = 5000.0      # N/m (assumed: horn + ribbon pad, >> the ribbon's ~30 N/m at the middle)
+    damping: float = 2.0           # N s/m (assumed: about critical for the middle's effective mass on the contact)
+    start_gap: float = 0.0         # pusher starts this far from the open middle, m
+    t_max: float = 1.0             # give up after this long, s
+
+    def force(self, t, w, w_dot, w_start):
+        """Push on the ribbon (N along +w, <= 0) for pusher position w_start - start_gap - speed t."""
+        pen = w - (w_start - self.start_gap - self.speed * t)
+        if pen <= 0.0:
+            return 0.0
+        return min(0.0, -self.stiffness * pen - self.damping * (w_dot + self.speed))
+
+
+@dataclass(frozen=True)
+class SnapResult:
+    """Times of a pushed snap, s: the ribbon leaves the pusher (onset) and touches the other finger (closed)."""
+
+    t_onset: float
+    t_closed: float
+    push_force_max: float           # largest pusher force, N (magnitude)
+    gap_open: float                 # m
+    t: np.ndarray
+    w: np.ndarray
+    gap: np.ndarray
+
+    @property
+    def duration(self):
+        return self.t_closed - self.t_onset
+
+
+def pusher_snap(ribbon: RibbonParams, chain: ChainParams = ChainParams(), pusher: PusherProtocol = PusherProtocol(),
+                record_every=1e-4):
+    """Push one mirrored finger closed with ``pusher``; returns a :class:`SnapResult` (NumericalError if it never
+    closes within pusher.t_max)."""
+    fingers = PymunkFingers(ribbon, chain, mirror=True)
+    w_start = fingers.w
+    t_contact_end, f_max, in_contact = None, 0.0, False
+    ts, ws, gaps = [0.0], [fingers.w], [fingers.gap]
+    state = {"F": 0.0}
+
+    def law(w, wd):
+        F = pusher.force(fingers.time, w, wd, w_start)
+        state["F"] = F
+        return F
+    gap_open = fingers.gap
+    while fingers.time < pusher.t_max:
+        fingers.step(record_every, law)
+        ts.append(fingers.time); ws.append(fingers.w); gaps.append(fingers.gap)
+        F = state["F"]
+        f_max = max(f_max, -F)
+        if F < 0.0:
+            in_contact, t_contact_end = True, None
+        elif in_contact and t_contact_end is None:
+            t_contact_end = fingers.time
+        if fingers.touching_mirror():
+            if t_contact_end is None:
+                t_contact_end = fingers.time
+            return SnapResult(t_contact_end, fingers.time, f_max, gap_open, np.array(ts), np.array(ws),
+                              np.array(gaps))
+    raise NumericalError(f"pusher_snap: the finger did not close within t_max = {pusher.t_max} s")

@@ -1,0 +1,136 @@
+"""The pymunk fingers: equilibrium, both stable states, snap against the angle-coordinate reference, stability."""
+
+import numpy as np
+import pytest
+
+from cosim.errors import NumericalError
+from plant_models.chain_reference import ChainReference
+from plant_models.pymunk_finger import ChainGeometry, ChainParams, PusherProtocol, PymunkFingers
+from plant_models.ribbon import RIBBON_MOTOR, RIBBON_PNEUMATIC
+
+NO_GRAVITY = ChainParams(N=16, gravity=0.0)
+
+
+def crossing(t, w, level):
+    """First time w falls below level (linear interpolation), s."""
+    i = int(np.argmax(np.asarray(w) < level))
+    assert i > 0, "never crossed"
+    return t[i - 1] + (level - w[i - 1]) * (t[i] - t[i - 1]) / (w[i] - w[i - 1])
+
+
+def record(fingers, duration, law, every=1e-4, stop_below=None):
+    t, w = [fingers.time], [fingers.w]
+    while fingers.time < duration - 1e-12:
+        fingers.step(every, law)
+        t.append(fingers.time)
+        w.append(fingers.w)
+        if stop_below is not None and w[-1] < stop_below:
+            break
+    return np.array(t), np.array(w)
+
+
+def test_equilibrium_start_stays_put():
+    f = PymunkFingers(RIBBON_PNEUMATIC, NO_GRAVITY)
+    w0 = f.w
+    f.step(0.02, lambda w, wd: 0.0)
+    # pymunk's iterative pivots are not exactly rigid: its rest state sits a few um from the exact one (measured
+    # 13 um); 1e-3 of w0 (38 um) is far below any dynamic motion (a snap moves 76 mm)
+    assert abs(f.w - w0) < 1e-3 * w0
+    assert f.mirrored
+
+
+@pytest.mark.parametrize("closed", [False, True])
+def test_both_states_survive_kicks(closed):
+    f = PymunkFingers(RIBBON_PNEUMATIC, ChainParams(N=16), closed=closed)
+    w_start = f.w
+    Fs = ChainGeometry(RIBBON_PNEUMATIC, ChainParams(N=16)).snap_point()[0]
+    sign = -1.0 if not closed else +1.0                      # push toward the other state
+    f.step(0.004, lambda w, wd: sign * 0.5 * Fs)             # a 4 ms kick at half the snap force
+    moved = abs(f.w - w_start)
+    f.step(0.3, lambda w, wd: 0.0)
+    assert moved > 5e-4                                      # the kick did move the middle (by about 0.8 mm)
+    assert np.sign(f.w) == np.sign(w_start)                  # and it came back to its own well
+    assert abs(f.w - w_start) < 0.1 * abs(w_start)           # within the loss-factor-damped ringing
+
+
+def test_step_snap_time_matches_reference():
+    """Push 3 x the chain's static snap force at t = 0: the middle passes 0 and -w0/2 at the reference's times."""
+    ref = ChainReference(RIBBON_PNEUMATIC, NO_GRAVITY)
+    F = -3.0 * ref.geom.snap_point()[0]
+    w0 = ref.geom.middle(ref.theta_open)
+    res, sol = ref.simulate(0.05, lambda t, w, wd: (F, 0.0, 0.0), rtol=1e-7, atol=1e-9, stop_below=-0.5 * w0,
+                            t_eval=np.arange(0.0, 0.05, 2e-5))
+    t_ref = [crossing(res.t, res.w, 0.0), sol.t_events[0][0]]
+    # At the default step (0.5 / omega_max) pymunk lags the reference by 1.1 % here, at 0.25 / omega_max by 0.5 %
+    # (measured; the error shrinks with the step): the 1 % check runs at the finer step.
+    fine = ChainParams(N=16, gravity=0.0, step_safety=0.25)
+    t, w = record(PymunkFingers(RIBBON_PNEUMATIC, fine), 0.05, lambda w, wd: F, stop_below=-0.5 * w0)
+    t_pym = [crossing(t, w, 0.0), crossing(t, w, -0.5 * w0)]
+    assert np.allclose(t_pym, t_ref, rtol=0.01)
+
+
+def test_ramp_snap_force_matches_reference():
+    """Ramp the push at Fs / 0.1 s: the force at which the middle passes 0 agrees with the reference."""
+    ref = ChainReference(RIBBON_PNEUMATIC, NO_GRAVITY)
+    rate = ref.geom.snap_point()[0] / 0.1
+    res, sol = ref.simulate(0.2, lambda t, w, wd: (-rate * t, 0.0, 0.0), rtol=1e-7, atol=1e-9, stop_below=0.0,
+                            max_step=2e-4)
+    F_ref = rate * sol.t_events[0][0]
+    f = PymunkFingers(RIBBON_PNEUMATIC, NO_GRAVITY)
+    t, w = record(f, 0.2, lambda w, wd: -rate * f.time, stop_below=0.0)
+    F_pym = rate * crossing(t, w, 0.0)
+    assert abs(F_pym - F_ref) < 0.01 * F_ref
+
+
+def test_no_tunnelling_at_snap_speed():
+    """The motor finger snaps into its mirror image at several m/s without passing through it."""
+    f = PymunkFingers(RIBBON_MOTOR, ChainParams(N=16), mirror=True)
+    Fs = f.geom.snap_point()[0]
+    fastest, min_gap = 0.0, np.inf
+    while f.time < 0.06:
+        f.step(2e-4, lambda w, wd: -1.5 * Fs)
+        fastest = max(fastest, max(fi.max_point_speed() for fi in f.fingers))
+        min_gap = min(min_gap, f.gap)
+        x_points = [b.position[0] for b in f.fingers[0].bodies[4:12]]   # the padded half of the left finger
+    assert fastest > 2.0                                     # it did snap fast
+    assert f.touching_mirror()
+    assert max(x_points) < 0.0 + 1e-4                        # no pad centre crossed the mirror plane (x = 0)
+    assert min_gap > 0.0
+
+
+def test_unstable_forced_step_is_refused():
+    stable = PymunkFingers(RIBBON_PNEUMATIC, ChainParams(N=16)).stable_step()
+    with pytest.raises(NumericalError, match=f"largest stable step is {stable:.3g} s"):
+        PymunkFingers(RIBBON_PNEUMATIC, ChainParams(N=16, dt=2.0 * stable))
+    PymunkFingers(RIBBON_PNEUMATIC, ChainParams(N=16, dt=0.9 * stable))   # a stable forced step is accepted
+
+
+def test_blow_up_is_detected_not_returned():
+    # Undamped (the Kelvin-Voigt damping, exact in pymunk's damped springs, hides a too-large step for a while)
+    f = PymunkFingers(RIBBON_PNEUMATIC, ChainParams(N=16, gravity=0.0, loss_factor=0.0))
+    f.fingers[0].bodies[8].velocity = (0.5, 0.0)            # excite the high modes
+    f.dt = 8.0 * f.dt_stable                                 # bypass the refusal, as a bug would
+    with pytest.raises(NumericalError, match="blew up|tunnel"):
+        for _ in range(200):
+            f.step(f.dt, lambda w, wd: 0.0)
+
+
+def test_state_round_trip_repeats_the_future():
+    f = PymunkFingers(RIBBON_PNEUMATIC, ChainParams(N=16))
+    law = lambda w, wd: -0.05
+    f.step(0.005, law)
+    s = f.get_state()
+    f.step(0.005, law)
+    w1, e1 = f.w, f.energy()
+    f.set_state(s)
+    f.step(0.005, law)
+    # Every body is restored exactly; Chipmunk's warm-start impulse caches (joints, contacts) are not reachable
+    # through pymunk's API, so the redone step differs by the solver's tolerance (measured 1.5 um of 38 mm).
+    assert f.w == pytest.approx(w1, abs=1e-5)
+    assert f.energy() == pytest.approx(e1, rel=1e-3)
+
+
+def test_pusher_force_is_one_sided():
+    p = PusherProtocol()
+    assert p.force(0.0, 0.01, 0.0, 0.01) <= 0.0
+    assert p.force(0.0, 0.005, 0.0, 0.01) == 0.0             # ribbon ahead of the pusher: no pull
