@@ -146,10 +146,24 @@ def build_fmu(out_dir, finger="rom"):
     return target
 
 
-def plant_fmu_block(path, name="plant", parameters=None):
-    """A master block over a built GripperPlant.fmu with ``parameters`` (FMU parameter names, SI values)."""
+def plant_fmu_block(path, name="plant", params=None, numerics=None, parameters=None):
+    """A master block over a built GripperPlant.fmu.
+
+    ``params`` / ``numerics`` (a ``GripperParams`` / ``Numerics``, e.g. from a scene) become FMU parameter values;
+    a plant that differs in a field the FMU does not expose is refused. ``parameters`` (FMU names, SI values, supply
+    gauge) are applied on top.
+    """
     from cosim.blocks import FmuBlock
+    from plant_models import fmu_slave
+    from plant_models.gripper import GripperParams, Numerics
 
     if not Path(path).is_file():
         raise InterfaceError(f"FMU {str(path)!r} does not exist; build it with `hcm fmu build --out DIR`")
-    return FmuBlock(name, path, parameters=parameters)
+    values = {}
+    if params is not None or numerics is not None:
+        try:
+            values = fmu_slave.fmu_parameters(params or GripperParams(), numerics or Numerics())
+        except ValueError as exc:
+            raise ConfigError(f"plant = 'fmu': {exc}") from exc
+    values.update(parameters or {})
+    return FmuBlock(name, path, parameters=values)

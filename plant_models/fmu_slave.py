@@ -81,15 +81,44 @@ def _set(obj, path, value):
     return replace(obj, **{path[0]: _set(getattr(obj, path[0]), path[1:], value)})
 
 
+def fmu_parameters(params, numerics):
+    """The FMU parameter values (SI, supply gauge) that reproduce ``params`` and ``numerics``.
+
+    Raises ValueError naming the fields that differ from the defaults but are not FMU parameters, since an FMU built
+    from them would silently run another plant.
+    """
+    roots = {"numerics": numerics, **{f: getattr(params, f) for f in params.__dataclass_fields__}}
+    values = {name: float(_get(roots, p[2])) for name, p in PARAMETERS.items()}
+    values["supply_pressure"] -= params.env.atmosphere_pressure
+    rebuilt, rebuilt_numerics = apply_parameters(values, type(params)(), type(numerics)())
+    differ = [f for f in params.__dataclass_fields__ if getattr(rebuilt, f) != getattr(params, f)]
+    differ += ["numerics"] if rebuilt_numerics != numerics else []
+    if differ:
+        raise ValueError(f"plant parameters in {', '.join(differ)} differ from the defaults in fields that are not "
+                         f"FMU parameters; the FMU exposes only {', '.join(PARAMETERS)}")
+    return values
+
+
+def apply_parameters(values, params, numerics):
+    """(params, numerics) with the FMU parameter ``values`` (SI, supply gauge) written into them."""
+    for name, value in values.items():
+        path = PARAMETERS[name][2]
+        if name == "supply_pressure":
+            value = value + params.env.atmosphere_pressure
+        if path[0] == "numerics":
+            numerics = _set(numerics, path[1:], value)
+        else:
+            params = _set(params, path, value)
+    return params, numerics
+
+
 def interface_spec(finger="rom"):
     """The FMU's variables, taken from GripperPlant / GripperParams (runs where the plant imports)."""
     from plant_models.gripper import GripperParams, GripperPlant, Numerics
 
     check_finger(finger)
     params, numerics = GripperParams(), Numerics()
-    roots = {"numerics": numerics, **{f: getattr(params, f) for f in params.__dataclass_fields__}}
-    defaults = {name: _get(roots, p[2]) for name, p in PARAMETERS.items()}
-    defaults["supply_pressure"] -= params.env.atmosphere_pressure
+    defaults = fmu_parameters(params, numerics)
     plant = GripperPlant(params, numerics)
     initial = plant.outputs()
     outputs = {name: ["Boolean" if isinstance(initial[name], bool) else "Real", unit, description,
@@ -99,8 +128,7 @@ def interface_spec(finger="rom"):
         "finger": finger,
         "requirements": list(REQUIREMENTS + FINGER_REQUIREMENTS[finger]),
         "inputs": {name: ["1", INPUT_DESCRIPTIONS.get(name, name)] for name in plant.INPUTS},
-        "parameters": {name: [p[0], p[1], float(defaults[name]), p[3], p[4], p[5]]
-                       for name, p in PARAMETERS.items()},
+        "parameters": {name: [p[0], p[1], defaults[name], p[3], p[4], p[5]] for name, p in PARAMETERS.items()},
         "outputs": outputs,
     }
 
@@ -203,15 +231,7 @@ class GripperPlant(Fmi2Slave):
     def make_plant(self, values):
         """A GripperPlant from the FMU parameter values (SI; supply pressure gauge)."""
         g = self.gripper
-        params, numerics = g.GripperParams(), g.Numerics()
-        for name, value in values.items():
-            path = PARAMETERS[name][2]
-            if name == "supply_pressure":
-                value = value + params.env.atmosphere_pressure
-            if path[0] == "numerics":
-                numerics = _set(numerics, path[1:], value)
-            else:
-                params = _set(params, path, value)
+        params, numerics = apply_parameters(values, g.GripperParams(), g.Numerics())
         return g.GripperPlant(params, numerics, t0=self.start_time)
 
     def do_step(self, current_time, step_size):

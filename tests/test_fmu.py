@@ -273,3 +273,40 @@ def test_fmu_runs_in_a_fresh_environment_after_the_documented_install(fmu, direc
     pressure, gap = direct
     np.testing.assert_allclose(second["pressure"], pressure, rtol=1e-9, atol=1e-9 * 150e3)
     np.testing.assert_allclose(second["gap"], gap, rtol=1e-9, atol=1e-9 * gap[0])
+
+
+def test_fmu_block_from_scene_parameters(fmu, direct):
+    # A plant built from GripperParams (as a scene builds it) becomes FMU parameters: a changed supply and dead
+    # volume reach the FMU and give the same run as the in-process plant with those params; a change the FMU cannot
+    # express is refused rather than silently dropped.
+    from dataclasses import replace
+
+    from cosim.fmu_build import plant_fmu_block
+
+    p = GripperParams()
+    p = replace(p, env=replace(p.env, supply_pressure=p.env.atmosphere_pressure + 120e3),
+                close_chamber=replace(p.close_chamber, dead_volume=7e-6))
+    r_fmu = snap_in_master(plant_fmu_block(fmu, params=p))
+    r_py = snap_in_master(PythonBlock("plant", GripperPlant(p)))
+    np.testing.assert_allclose(r_fmu["plant.chamber_pressure"], r_py["plant.chamber_pressure"], rtol=1e-9,
+                               atol=1e-9 * 150e3)
+    assert r_fmu["plant.chamber_pressure"][-1] == pytest.approx(120e3, rel=0.02)   # the new supply, not 150 kPa
+    stiff = replace(p, close_chamber=replace(p.close_chamber, unit_stiffness=5.0))
+    with pytest.raises(ConfigError, match=r"plant = 'fmu': .*close_chamber .*not FMU parameters"):
+        plant_fmu_block(fmu, params=stiff)
+
+
+def test_hcm_fmu_build_command(tmp_path, capsys):
+    import argparse
+
+    from cosim.commands import fmu as command
+
+    parser = argparse.ArgumentParser(prog="hcm")
+    command.add_parser(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["fmu", "build", "--out", str(tmp_path / "out")])
+    assert args.func(args) == 0
+    assert (tmp_path / "out" / "GripperPlant.fmu").is_file()
+    assert "no problems" in capsys.readouterr().out
+    args = parser.parse_args(["fmu", "build", "--finger", "pymunk", "--out", str(tmp_path / "p")])
+    with pytest.raises(ConfigError, match=r"finger = 'pymunk': GripperPlant offers only the reduced-order finger"):
+        args.func(args)
