@@ -480,3 +480,44 @@ def test_config_file_has_exactly_the_schema_keys_and_bad_values_name_the_key(tmp
         load_config(overrides={"adc_bits": 12.5})
     with pytest.raises(ValueError, match="max_delta_counter"):
         load_config(overrides={"max_delta_counter": True})
+
+
+def test_watchdog_resynchronises_a_restarted_bench_counter():
+    rig = Rig()
+    rig.run(0.1)
+    rig.send("HCM_Command", **Bench.command("GRASP"))
+    rig.run(0.8)
+    rig.heartbeat = False
+    rig.run(1.0)
+    assert rig.fw.fault_name() == "COMMAND_TIMEOUT"
+    for name in list(rig.bench.counters):
+        rig.bench.counters[name] = (rig.bench.counters[name] + 8) % 16   # a restarted sender: counters jump
+    rig.send("HCM_Command", **Bench.command("RESET_FAULT"))
+    rig.heartbeat = True
+    rig.run(1.4)
+    assert rig.fw.rejected_counter == 0
+    assert rig.fw.state_name() == "HOLDING" and rig.fw.fault_name() == "NONE"
+
+
+def test_a_jumped_counter_without_a_timeout_is_rejected():
+    rig = Rig()
+    rig.run(0.1)
+    rig.bench.counters["HCM_Command"] = 8                  # the heartbeat link stays up, commands jump
+    rig.send("HCM_Command", **Bench.command("GRASP"))
+    rig.run(0.2)
+    assert rig.fw.state_name() == "INFLATING"               # the first command synchronises its own counter
+    rig.bench.counters["HCM_Command"] = 2                  # 9 -> 2: a step of 9, more than max_delta_counter
+    rig.send("HCM_Command", **Bench.command("RELEASE"))
+    rig.run(0.3)
+    assert rig.fw.rejected_counter == 1 and rig.fw.state_name() != "RELEASING"
+
+
+def test_release_while_inflating_aborts_the_grasp_into_releasing():
+    rig = Rig()
+    rig.run(0.1)
+    rig.send("HCM_Command", **Bench.command("GRASP"))
+    rig.run(0.105)                                          # inlet commanded, not yet at the snap pressure
+    rig.send("HCM_Command", **Bench.command("RELEASE"))
+    rig.run(1.0)
+    assert rig.states() == ["OPEN", "INFLATING", "RELEASING", "OPEN"]
+    assert not rig.plant.closed and rig.hal.outputs == [0, 0, 0, 0]
