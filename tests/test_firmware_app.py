@@ -521,3 +521,43 @@ def test_release_while_inflating_aborts_the_grasp_into_releasing():
     rig.run(1.0)
     assert rig.states() == ["OPEN", "INFLATING", "RELEASING", "OPEN"]
     assert not rig.plant.closed and rig.hal.outputs == [0, 0, 0, 0]
+
+
+class PlantHal(HalDouble):
+    """The HAL double over plant_models.GripperPlant (the project's plant, default parameters)."""
+
+    SENSED = ("chamber_pressure", "release_chamber_pressure")
+
+    def read_adc(self, channel):
+        return counts_for_pressure(self.cfg, channel, self.plant.output(self.SENSED[channel]))
+
+    def set_valve(self, index, value):
+        self.outputs[index] = value
+        self.plant.set_input(self.plant.INPUTS[index], float(value))
+
+
+def test_default_config_grasps_the_project_plant():
+    """config.json's defaults against GripperPlant (150 kPa supply, its own valves and finger): a grasp reaches
+    HOLDING with the plant's finger closed, both chambers vented and no valve driven."""
+    from plant_models.gripper import GripperPlant
+
+    cfg = load_config()
+    plant = GripperPlant()
+    hal = PlantHal(plant, cfg)
+    fw = Firmware(hal, cfg)
+    bench = Bench()
+    states = []
+    for k in range(400):
+        if k % 20 == 0:
+            hal.rx.append(bench.frame("HCM_Heartbeat"))
+        if k == 10:
+            hal.rx.append(bench.frame("HCM_Command", **Bench.command("GRASP", closing=120000)))
+        fw.step()
+        plant.do_step(k * 1e-3, 1e-3)
+        hal.t_us += 1000
+        if not states or states[-1] != fw.state_name():
+            states.append(fw.state_name())
+    assert states == ["OPEN", "INFLATING", "SNAPPED", "HOLDING"]
+    out = plant.outputs()
+    assert out["finger_closed"] and out["valve_power"] == 0.0
+    assert out["chamber_pressure"] < cfg.vent_pressure and hal.outputs == [0, 0, 0, 0]
