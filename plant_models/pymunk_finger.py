@@ -41,6 +41,8 @@ class ChainParams:
     collision_slop: float = 2e-5    # allowed contact overlap, m (pymunk's default 0.1 is 10 cm in SI)
     iterations: int = 10            # pymunk solver iterations
     energy_limit: float = 10.0      # blow-up when energy > energy_limit * (initial energy + work done + 1 mJ)
+    check_interval: float = 5e-3    # s between whole-chain checks (energy, every segment's speed); the middle's
+                                    # speed and finiteness are checked every sub-step
 
     def validate(self):
         if self.N < 4 or self.N % 2:
@@ -295,6 +297,9 @@ class _Finger:
         space.add(*joints)
         self.base = base
         self.mid_body = self.bodies[geom.mid - 1]
+        self.fast_access = self._bind_fast_access()
+        self._ha = 0.5 * a
+        self._hot = (float(self.n[0]), float(self.n[1]), float(self.p0[0]), float(self.p0[1]))
 
     def world(self, p):
         """Chord-frame point (x along the chord, y along +w) to the base body's frame, m."""
@@ -308,40 +313,91 @@ class _Finger:
 
         ``base_state`` = (x, y, vx, vy) of the base if the caller tracks it (saves four pymunk reads per call).
         """
-        b = self.mid_body
-        ang = b.angle
-        ha = self.half[0]
+        x, y, ang, vx, vy, om = self._read_mid()
+        ha = self._ha
         rx, ry = ha * math.cos(ang), ha * math.sin(ang)
         self._lever = (rx, ry)
-        (px, py), (vx, vy), om = b.position, b.velocity, b.angular_velocity
         if base_state is None:
             (bx, by), (bvx, bvy) = self.base.position, self.base.velocity
         else:
             bx, by, bvx, bvy = base_state
-        nx, ny = self.n
-        w = (px + rx - bx - self.p0[0]) * nx + (py + ry - by - self.p0[1]) * ny
+        nx, ny, px, py = self._hot                 # plain floats: numpy scalars cost 5x in this hot path
+        w = (x + rx - bx - px) * nx + (y + ry - by - py) * ny
         return w, (vx - om * ry - bvx) * nx + (vy + om * rx - bvy) * ny
 
     def push(self, F):
         """Apply F (N along +w) at the middle node (call after middle()); pymunk clears it after every step."""
-        fx, fy = F * self.n[0], F * self.n[1]
+        nx, ny = self._hot[0], self._hot[1]
+        fx, fy = F * nx, F * ny
         rx, ry = self._lever
+        self._write_mid(fx, fy, rx * fy - ry * fx)
+
+    # The middle body is read and pushed every sub-step: through Chipmunk's C functions when pymunk exposes them
+    # (pymunk's own properties build a Vec2d per read and cost 4x more), else through the public properties.
+    def _bind_fast_access(self):
+        try:
+            from pymunk._chipmunk_cffi import lib
+            ptr = self.mid_body._body
+            lib.cpBodyGetPosition(ptr)
+        except (ImportError, AttributeError):
+            return False
+        get_p, get_v = lib.cpBodyGetPosition, lib.cpBodyGetVelocity
+        get_a, get_w = lib.cpBodyGetAngle, lib.cpBodyGetAngularVelocity
+        set_f, set_t = lib.cpBodySetForce, lib.cpBodySetTorque
+
+        def read():
+            p, v = get_p(ptr), get_v(ptr)
+            return p.x, p.y, get_a(ptr), v.x, v.y, get_w(ptr)
+
+        def write(fx, fy, torque):
+            set_f(ptr, (fx, fy))
+            set_t(ptr, torque)
+        ptrs = [b._body for b in self.bodies]
+
+        def velocities():
+            out = []
+            for q in ptrs:
+                v = get_v(q)
+                out.append((v.x, v.y, get_w(q)))
+            return out
+        self._read_mid, self._write_mid = read, write
+        self._velocities, self._angles = velocities, lambda: [get_a(q) for q in ptrs]
+        return True
+
+    def _velocities(self):
+        return [tuple(b.velocity) + (b.angular_velocity,) for b in self.bodies]
+
+    def _angles(self):
+        return [b.angle for b in self.bodies]
+
+    def _read_mid(self):
+        b = self.mid_body
+        (x, y), (vx, vy) = b.position, b.velocity
+        return x, y, b.angle, vx, vy, b.angular_velocity
+
+    def _write_mid(self, fx, fy, torque):
         b = self.mid_body
         b.force = (fx, fy)
-        b.torque = rx * fy - ry * fx
+        b.torque = torque
 
     def theta(self):
-        return np.array([self.side * (b.angle - self.angle_d) for b in self.bodies])
+        return self.side * (np.array(self._angles()) - self.angle_d)
+
+    def motion(self):
+        """(kinetic energy in J, upper bound of any ribbon point's speed in m/s), in one pass over the bodies."""
+        g = self.geom
+        ha = 0.5 * g.a
+        v2 = np.array(self._velocities())
+        sq = v2[:, 0] ** 2 + v2[:, 1] ** 2
+        ke = 0.5 * g.m * float(np.sum(sq)) + 0.5 * g.J * float(np.sum(v2[:, 2] ** 2))
+        return ke, float(np.max(np.sqrt(sq) + np.abs(v2[:, 2]) * ha))
 
     def kinetic_energy(self):
-        g = self.geom
-        return sum(0.5 * g.m * (b.velocity[0] ** 2 + b.velocity[1] ** 2) + 0.5 * g.J * b.angular_velocity ** 2
-                   for b in self.bodies)
+        return self.motion()[0]
 
     def max_point_speed(self):
         """Upper bound of the speed of any point of the ribbon, m/s."""
-        ha = 0.5 * self.geom.a
-        return max(math.hypot(*b.velocity) + abs(b.angular_velocity) * ha for b in self.bodies)
+        return self.motion()[1]
 
 
 class PymunkFingers:
@@ -400,6 +456,7 @@ class PymunkFingers:
                 self.table = add_table(pymunk, space, table, self.payload.bottom)
         self.time = 0.0
         self._last_dt = self.dt
+        self._next_check = 0.0
         self._work = 0.0
         self._energy0 = self.energy()
         self._slip_ref = None
@@ -480,11 +537,13 @@ class PymunkFingers:
         return sum(self.geom.elastic_energy(f.theta()) for f in self.fingers)
 
     def kinetic_energy(self):
-        ke = sum(f.kinetic_energy() for f in self.fingers)
-        if self.payload is not None:
-            b = self.payload.body
-            ke += 0.5 * b.mass * (b.velocity[0] ** 2 + b.velocity[1] ** 2) + 0.5 * b.moment * b.angular_velocity ** 2
-        return ke
+        return sum(f.kinetic_energy() for f in self.fingers) + self._payload_ke()
+
+    def _payload_ke(self):
+        if self.payload is None:
+            return 0.0
+        b = self.payload.body
+        return 0.5 * b.mass * (b.velocity[0] ** 2 + b.velocity[1] ** 2) + 0.5 * b.moment * b.angular_velocity ** 2
 
     def energy(self):
         """Elastic plus kinetic energy of everything simulated, J."""
@@ -511,31 +570,41 @@ class PymunkFingers:
         # step checks every segment's fastest point.
         limit = self._min_radius / dt
         (bx, by), (bvx, bvy) = self.base.position, self.base.velocity
-        for _ in range(n):
+        space_step = space.step
+        drives = [(f.middle, f.push) for f in fingers]
+        work = 0.0
+        for k in range(n):
             base_state = (bx, by, bvx, bvy)
-            for f in fingers:
-                w, wd = f.middle(base_state)
+            for middle, push in drives:
+                w, wd = middle(base_state)
                 if not abs(wd) < limit:
+                    self.time += k * dt
                     self._tunnel(abs(wd), dt)
                 F = force_fn(w, wd)
-                f.push(F)
-                self._work += abs(F * wd) * dt
-            space.step(dt)
-            self.time += dt
+                push(F)
+                work += abs(F * wd)
+            space_step(dt)
             bx, by = bx + bvx * dt, by + bvy * dt       # a kinematic body moves by v dt per step
+        self.time += h
+        self._work += work * dt
+        if self.time < self._next_check - 1e-12:
+            return
+        self._next_check = self.time + self.chain.check_interval
+        ke = 0.0
         for f in fingers:
-            v = f.max_point_speed()
+            ke_f, v = f.motion()
+            ke += ke_f
             if not v < limit:
                 self._tunnel(v, dt)
-        self._check_energy()
+        self._check_energy(ke + self._payload_ke())
 
     def _tunnel(self, v, dt):
         raise NumericalError(
             f"pymunk fingers tunnel at t = {self.time:.6f} s: a point moves {v:.3g} m/s, {v * dt * 1e3:.3g} mm per"
             f" step against a {self._min_radius * 1e3:.3g} mm contact radius; use a step below {dt:.3g} s")
 
-    def _check_energy(self):
-        E = self.energy()
+    def _check_energy(self, kinetic):
+        E = self.elastic_energy() + kinetic
         bound = self.chain.energy_limit * (self._energy0 + self._work + self._lift_work() + 1e-3)
         if not (math.isfinite(E) and E < bound):
             raise NumericalError(f"pymunk fingers blew up at t = {self.time:.6f} s: energy {E:.4g} J > {bound:.4g} J"
@@ -570,6 +639,7 @@ class PymunkFingers:
             b.velocity = (vx, vy)
             b.angular_velocity = om
         self.time, self._work, sy, sx = (float(v) for v in state[6 * len(bodies):])
+        self._next_check = self.time
         self._slip_ref = None if math.isnan(sy) else (sx, sy)
         for b in bodies:
             self.space.reindex_shapes_for_body(b)
