@@ -21,6 +21,8 @@ from plant_models.errors import PlantNumericalError, UnstableStepError
 from plant_models.finger_rom import FingerParams, RomFinger
 from plant_models.valve import ValveActuator, ValveParams
 
+RK4_SAFETY = 0.8   # fraction of RK4's linearised stability limit that a step may use (the Jacobian changes within it)
+
 STATE = ("p_close", "m_close", "p_release", "m_release", "q1", "q2", "v1", "v2", "m_supplied", "m_vented")
 P_C, M_C, P_R, M_R, Q1, Q2, V1, V2, M_SUP, M_VENT = range(len(STATE))
 
@@ -148,6 +150,27 @@ class GripperModel:
         return J
 
     # ---- outputs ---------------------------------------------------------------------------------------------
+    def pneumatic_stiffness_bound(self, t, x):
+        """Upper bound on the chambers' eigenvalues, 1/s: n R T / V times the steepest flow slope of the open valves.
+
+        The ISO 6358 slope is steepest at p2/p1 -> 1, on the laminar branch (slope ``a`` of ``phi``); a state inside
+        a step can get there even when the Jacobian at the step's start (choked flow, slope 0) shows no stiffness.
+        """
+        from plant_models.constants import RHO_REF, T_REF
+        from plant_models.flow import flow_function
+
+        y = self.openings(t)
+        bound = 0.0
+        for ch, ip, im, ys in ((self.close, P_C, M_C, y[:2]), (self.release, P_R, M_R, y[2:])):
+            cp = ch.cp
+            V = cp.dead_volume + cp.wall_compliance * max(x[ip] - self.params.env.atmosphere_pressure, 0.0)
+            T = x[ip] * V / (x[im] * R_AIR)
+            slope = sum(yv * v.sonic_conductance * RHO_REF * math.sqrt(T_REF / T)
+                        * -flow_function(1.0, v.critical_ratio, v.laminar_ratio)[1]
+                        for yv, v in zip(ys, (ch.inlet, ch.exhaust)))
+            bound = max(bound, cp.polytropic_exponent * R_AIR * T / V * slope)
+        return bound
+
     def band(self):
         return self.params.state_band * (self.gap_open - self.gap_closed)
 
@@ -246,6 +269,7 @@ class GripperPlant:
             raise ValueError(f"step h={h} s must be positive")
         num = self.numerics
         t_end = t + h
+        self._check(t, self.x)
         if num.method == "scipy":
             x, nfev = ig.scipy_advance(self.model.rhs, self.model.jacobian, t, t_end, self.x,
                                        rtol=num.scipy_rtol, atol=self.model.atol * 1e-4)
@@ -260,34 +284,66 @@ class GripperPlant:
         self._out = None
 
     def _advance_fixed(self, t, h):
-        num, model = self.numerics, self.model
-        if num.method == "rk4":
-            h_max = ig.rk4_largest_stable_step(model.jacobian(t, self.x))
-            if h > h_max:
-                if num.on_unstable == "refuse":
-                    raise UnstableStepError(f"explicit rk4 at t={t:.6g} s", h, h_max)
-                n = math.ceil(h / h_max)
-                self.stats["substeps_for_stability"] += n - 1
-            else:
-                n = 1
-            for i in range(n):
-                ts = t + i * h / n
-                self._commit(ts + h / n, ig.rk4_step(model.rhs, ts, self.x, h / n))
+        if self.numerics.method == "rk4":
+            self._advance_rk4(t, h)
             return
+        model, rtol = self.model, self.numerics.rtol
         todo = [(t, h)]
         while todo:
             ts, hs = todo.pop(0)
             try:
-                x, iters, err = ig.sdirk2_step(model.rhs, model.jacobian, ts, self.x, hs, model.atol, num.rtol)
-            except ig.ConvergenceError:
+                x, iters, err = ig.sdirk2_step(model.rhs, model.jacobian, ts, self.x, hs, model.atol, rtol)
+                self._check_bounds(ts + hs, x)
+            except ig.ConvergenceError as exc:
                 if hs < 1e-9:
-                    raise PlantNumericalError(f"Newton failed at t={ts:.6g} s even at a step of {hs:.3g} s")
+                    raise PlantNumericalError(f"{exc}; still at a step of {hs:.3g} s") from exc
                 self.stats["halvings"] += 1
                 todo[:0] = [(ts, hs / 2), (ts + hs / 2, hs / 2)]
                 continue
             self.stats["newton_iterations"] += iters
             self.stats["max_error_estimate"] = max(self.stats["max_error_estimate"], err)
             self._commit(ts + hs, x)
+
+    def _advance_rk4(self, t, h):
+        """Explicit RK4, refused or sub-stepped beyond RK4_SAFETY times its linearised stability limit.
+
+        The limit is re-estimated before every sub-step from the larger of the Jacobian's spectral radius and the
+        chambers' stiffness bound (opening a valve, or reaching the laminar branch, stiffens a chamber within a step).
+        """
+        model, t_end = self.model, t + h
+        while t < t_end - 1e-15:
+            remaining = t_end - t
+            rho = max(ig.spectral_radius(model.jacobian(t, self.x)), model.pneumatic_stiffness_bound(t, self.x))
+            h_max = RK4_SAFETY * ig.RK4_STABILITY / rho
+            n = 1
+            if remaining > h_max:
+                if self.numerics.on_unstable == "refuse":
+                    raise UnstableStepError(f"explicit rk4 at t={t:.6g} s", remaining, h_max)
+                n = math.ceil(remaining / h_max)
+                self.stats["substeps_for_stability"] += 1
+            hs = remaining / n
+            self._commit(t + hs, ig.rk4_step(model.rhs, t, self.x, hs))
+            t += hs
+
+    def _check_bounds(self, t, x):
+        """Reject (for halving) a step whose chamber pressure leaves what its reservoirs and its start allow.
+
+        A chamber's pressure stays within the hull of the supply, the atmosphere and its own pressure at the step's
+        start, unless the ribbon compresses its bending units (contact while the ribbon moves into the unit).
+        An L-stable method at a step far beyond the chamber's time constant may overshoot that hull by a little;
+        a shorter step removes it.
+        """
+        env = self.params.env
+        for ip, cp, sgn, rest in ((P_C, self.params.close_chamber, -1.0, self.model.w_close_rest),
+                                  (P_R, self.params.release_chamber, 1.0, self.model.w_release_rest)):
+            p0 = self.x[ip]
+            lo = min(env.supply_pressure, env.atmosphere_pressure, p0) * (1.0 - 1e-9)
+            hi = max(env.supply_pressure, env.atmosphere_pressure, p0) * (1.0 + 1e-9)
+            pg = x[ip] - env.atmosphere_pressure
+            contact = cp.units > 0 and cp.unit_area * pg / cp.unit_stiffness > sgn * (x[Q1] - rest)
+            compressing = contact and sgn * x[V1] < 0.0
+            if x[ip] < lo or (x[ip] > hi and not compressing):
+                raise ig.ConvergenceError(f"{STATE[ip]} = {x[ip]:.9g} Pa at t={t:.9g} s is outside its reservoirs")
 
     def _commit(self, t, x):
         self._check(t, x)

@@ -46,7 +46,10 @@ def sdirk2_step(f, jac, t, x, h, atol, rtol, max_iter=10):
         weight = GAMMA * h / (atol + rtol * np.abs(base))
         for _ in range(max_iter):
             iters += 1
-            dk = inv @ (f(tc, base + GAMMA * h * k) - k)
+            try:
+                dk = inv @ (f(tc, base + GAMMA * h * k) - k)
+            except (ValueError, ZeroDivisionError, OverflowError) as exc:   # an iterate left the physical domain
+                raise ConvergenceError(f"stage at t={tc:.9g} s left the model's domain ({exc})") from exc
             k = k + dk
             conv = float(np.max(np.abs(dk) * weight))
             if not math.isfinite(conv):
@@ -55,8 +58,8 @@ def sdirk2_step(f, jac, t, x, h, atol, rtol, max_iter=10):
                 return k
         raise ConvergenceError(f"Newton did not converge in {max_iter} iterations at t={tc:.9g} s")
 
-    k0 = f(t, x)
-    k1 = stage(t + GAMMA * h, x, k0)
+    # Start the first stage from k = 0 (stage value x): an explicit slope overshoots far on stiff problems.
+    k1 = stage(t + GAMMA * h, x, np.zeros_like(x))
     base2 = x + (1.0 - GAMMA) * h * k1
     k2 = stage(t + h, base2, k1)
     x_new = base2 + GAMMA * h * k2

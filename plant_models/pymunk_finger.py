@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from cosim.errors import ConfigError, NumericalError
+from plant_models.payload import FINGER_CATEGORY, TABLE_CATEGORY
 from plant_models.ribbon import RIBBON_PNEUMATIC, RibbonParams, open_deflection
 
 
@@ -277,7 +278,7 @@ class _Finger:
             if abs((i + 0.5) / geom.N - 0.5) < 0.5 * chain.pad_extent:
                 s = pymunk.Segment(b, (-0.5 * a, 0.0), (0.5 * a, 0.0), self.radius)
                 s.friction = chain.pad_friction
-                s.filter = pymunk.ShapeFilter(group=group)
+                s.filter = pymunk.ShapeFilter(group=group, categories=FINGER_CATEGORY, mask=pymunk.ShapeFilter.ALL_MASKS() ^ TABLE_CATEGORY)
                 self.shapes.append(s)
         space.add(*self.bodies, *self.shapes)
         joints = [pymunk.PivotJoint(base, self.bodies[0], tuple(self.p0), (-0.5 * a, 0.0)),

@@ -1,0 +1,87 @@
+"""Grasp-and-lift with the pymunk fingers, and the payload capacity by bisection (SI).
+
+Protocol (:class:`GraspProtocol`): the payload rests on the table between the open fingers, centred at the height of
+their middles; both bending units push the middles closed with ``close_force`` for ``close_time`` and then let go
+(the bistable fingers hold without force); after ``settle_time`` the base lifts at ``lift_speed`` by
+``lift_distance`` and then holds still for ``hold_time``. Slip is the payload's drop relative to the base from the
+start of the lift to the end (elastic sag of the fingers included). Held: the payload is off the table at the end
+and its slip is below ``slip_limit``.
+"""
+
+import math
+from dataclasses import dataclass, replace
+
+from plant_models.payload import PayloadParams, TableParams
+from plant_models.pymunk_finger import ChainGeometry, ChainParams, PymunkFingers
+from plant_models.ribbon import RibbonParams
+
+
+@dataclass(frozen=True)
+class GraspProtocol:
+    close_force_factor: float = 1.5   # closing push, times the chain's static snap force (assumed: like the motor)
+    close_time: float = 0.08          # s
+    settle_time: float = 0.15         # s after the push ends
+    lift_speed: float = 0.05          # m/s (assumed: a slow pick)
+    lift_distance: float = 0.02       # m
+    hold_time: float = 2.0            # s, held still after the lift (issue: at least 2 s)
+    slip_limit: float = 0.005         # m: more drop than this is "not held"
+    table: TableParams | None = TableParams()
+    outer_step: float = 1e-3          # s, one step() call
+
+
+@dataclass(frozen=True)
+class GraspResult:
+    mass_g: float
+    held: bool
+    slip_mm: float
+    squeeze_N: float                  # mean normal force per finger at the end (0 if dropped)
+    gap_mm: float
+    mirrored: bool
+
+
+def grasp_and_lift(ribbon: RibbonParams, chain: ChainParams, payload: PayloadParams,
+                   protocol: GraspProtocol = GraspProtocol()):
+    """Run the grasp-and-lift protocol; returns a :class:`GraspResult`."""
+    F_close = -protocol.close_force_factor * ChainGeometry(ribbon, chain).snap_point()[0]
+    fingers = PymunkFingers(ribbon, chain, payload=payload, table=protocol.table)
+    h = protocol.outer_step
+
+    def run(duration, force):
+        for _ in range(max(1, round(duration / h))):
+            fingers.step(h, force)
+    run(protocol.close_time, lambda w, wd: F_close)
+    run(protocol.settle_time, lambda w, wd: 0.0)
+    fingers.mark_slip_reference()
+    fingers.lift(protocol.lift_speed)
+    run(protocol.lift_distance / protocol.lift_speed, lambda w, wd: 0.0)
+    fingers.lift(0.0)
+    run(protocol.hold_time, lambda w, wd: 0.0)
+    slip = fingers.slip
+    held = (not fingers.payload_on_table()) and abs(slip) < protocol.slip_limit
+    return GraspResult(payload.mass * 1e3, bool(held), slip * 1e3, fingers.squeeze if held else 0.0,
+                       fingers.gap * 1e3, fingers.mirrored)
+
+
+def capacity(ribbon: RibbonParams, chain: ChainParams, payload: PayloadParams,
+             protocol: GraspProtocol = GraspProtocol(), m_low=0.001, m_high=1.0, tol=0.05):
+    """Largest payload mass held (kg) by bisection on ``payload.mass`` to a relative tolerance ``tol``.
+
+    Assumes held(m) is monotone. Returns (capacity_kg, results) with every trial's :class:`GraspResult`.
+    """
+    trials = []
+
+    def held(m):
+        r = grasp_and_lift(ribbon, chain, replace(payload, mass=m), protocol)
+        trials.append(r)
+        return r.held
+    if not held(m_low):
+        return 0.0, trials
+    if held(m_high):
+        return m_high, trials
+    while m_high / m_low > 1.0 + tol:
+        m = math.sqrt(m_low * m_high)
+        if held(m):
+            m_low = m
+        else:
+            m_high = m
+    return m_low, trials

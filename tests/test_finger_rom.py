@@ -1,0 +1,79 @@
+"""Reduced-order finger: two equilibria, snap force against planar buckled-beam theory, energy conservation."""
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from plant_models.finger_rom import FingerParams, RomFinger
+from plant_models.ribbon import RIBBON_MOTOR, RIBBON_PNEUMATIC, energy_barrier, open_deflection, snap_force
+
+
+def finger_ode(f, F=0.0):
+    def rhs(t, y):
+        a1, a2, _ = f.accelerations(y[0], y[1], y[2], y[3], F)
+        return [y[2], y[3], a1, a2]
+    return rhs
+
+
+@pytest.mark.parametrize("ribbon", [RIBBON_PNEUMATIC, RIBBON_MOTOR])
+def test_two_stable_equilibria(ribbon):
+    f = RomFinger(FingerParams(ribbon=replace(ribbon, L_f=1.0)))   # fingers far apart: no pad contact
+    for w in (f.q1_open, -f.q1_open):
+        a1, a2, (J1, J2) = f.accelerations(w, 0.0, 0.0, 0.0, 0.0)
+        assert abs(a1) < 1e-9 and abs(a2) < 1e-9
+        K = -np.array([[J1[0], J1[1]], [J2[0], J2[1]]])     # stiffness / mass
+        assert np.all(np.linalg.eigvals(K).real > 0)          # stable: both modes have positive stiffness
+    # the extensible buckled amplitude sits just inside the inextensible one, by the axial strain P1 / EA
+    assert f.q1_open == pytest.approx(open_deflection(ribbon), rel=2 * f.P[0] / ribbon.EA * ribbon.length / ribbon.D)
+
+
+@pytest.mark.parametrize("ribbon", [RIBBON_PNEUMATIC, RIBBON_MOTOR, replace(RIBBON_PNEUMATIC, D=0.04)])
+def test_fold_force_tends_to_planar_theory_as_the_imperfection_vanishes(ribbon):
+    """F_snap = pi (P2 - P1) sqrt(D / L) (inextensible); the imperfect fold lies below, converging as e -> 0."""
+    theory = snap_force(ribbon)
+    folds = [RomFinger(FingerParams(ribbon=ribbon, load_offset=e)).fold()[0] for e in (1e-2, 1e-3, 1e-4, 1e-5)]
+    assert all(a < b for a, b in zip(folds, folds[1:]))          # less imperfection, higher fold
+    assert folds[-1] == pytest.approx(theory, rel=3e-3)
+    assert all(F < theory * (1 + 1e-4) for F in folds)
+
+
+def test_barrier_is_planar_theory():
+    """Energy of the saddle (N = P2, middle at 0) above the open well: (P2 - P1) D minus the stretch correction."""
+    f = RomFinger(FingerParams())
+    q2_saddle = math.sqrt(2 * (f.r.D - f.P[1] / f.kax) / f.b[1])
+    barrier = f.elastic_energy(0.0, q2_saddle) - f.elastic_energy(f.q1_open, 0.0)
+    assert barrier == pytest.approx(energy_barrier(f.r), rel=1e-3)
+
+
+def test_push_above_the_fold_snaps_and_below_does_not():
+    f = RomFinger(FingerParams(ribbon=replace(RIBBON_PNEUMATIC, L_f=1.0)))
+    F_fold = f.fold()[0]
+    y0 = [f.q1_open, 0.0, 0.0, 0.0]
+    for factor, snaps in ((1.05, True), (0.95, False)):
+        sol = solve_ivp(finger_ode(f, -factor * F_fold), (0, 0.15), y0, method="LSODA", rtol=1e-8, atol=1e-11)
+        assert bool(sol.y[0].min() < 0.0) is snaps
+
+
+def test_energy_is_conserved_without_damping():
+    """loss_factor = 0, no contact: elastic + kinetic energy is constant through a full snap-through and back."""
+    f = RomFinger(FingerParams(ribbon=replace(RIBBON_PNEUMATIC, L_f=1.0), loss_factor=0.0))
+    q2_saddle = math.sqrt(2 * (f.r.D - f.P[1] / f.kax) / f.b[1])
+    y0 = [0.0, q2_saddle, 3.0, 0.0]              # at the saddle, moving: above the barrier, it crosses again and again
+    E0 = f.elastic_energy(*y0[:2]) + f.kinetic_energy(*y0[2:])
+    assert E0 - f.elastic_energy(f.q1_open, 0.0) > energy_barrier(f.r)
+    ts = np.linspace(0, 0.1, 400)
+    sol = solve_ivp(finger_ode(f), (0, ts[-1]), y0, method="DOP853", rtol=1e-11, atol=1e-14, dense_output=True)
+    E = [f.elastic_energy(*sol.sol(t)[:2]) + f.kinetic_energy(*sol.sol(t)[2:]) for t in ts]
+    assert np.ptp(sol.sol(ts)[0]) > 1.5 * f.q1_open   # it really went through
+    assert max(abs(e - E0) for e in E) < 1e-7 * E0
+
+
+def test_modal_constants_match_closed_forms():
+    f = RomFinger(FingerParams())
+    L, r = f.r.length, f.r
+    assert f.b[0] == pytest.approx(math.pi ** 2 / (2 * L), rel=1e-6)
+    assert f.M[0] == pytest.approx(3 / 8 * r.rho * r.area * L, rel=1e-6)
+    assert f.phiF[0] == pytest.approx(1.0, abs=1e-3)
