@@ -574,3 +574,79 @@ def test_open_log_picks_writer_by_suffix_and_close_logs_stops_it(tmp_path, net, 
     b.recv(1.0)
     assert [m.arbitration_id for m in can.BLFReader(tmp_path / "bus.blf")] == [0x321]
     assert [m.arbitration_id for m in can.ASCReader(tmp_path / "bus.asc")] == [0x321]
+
+
+# --- smaller documented behaviours ----------------------------------------------------------------------------------
+def test_error_frames_reach_buses_only_when_asked():
+    net = SimNetwork(faults=FaultConfig(corrupt_probability=1.0, corrupt_mode="crc_error"), driven=True)
+    a = SimBus("rig0", network=net)
+    plain, errors = SimBus("rig0", network=net), SimBus("rig0", network=net, receive_error_frames=True)
+    a.send(std(0x123, b"\x01"))
+    net.advance_to(0.001)
+    layout = frame_layout(0x123, False, False, 1, b"\x01")
+    # attempt k starts at k * crc_error_bits (right after the last one's intermission); its error frame ends 3 bits
+    # before that attempt's end; count those that end by 1 ms
+    expected = sum(1 for k in range(20) if (k + 1) * layout.crc_error_bits - 3 <= 1e-3 / BIT)
+    got = drain(errors, 0)
+    assert plain.recv(0) is None and len(got) == net.statistics()["error_frames"] == expected == 7
+    assert all(m.is_error_frame and m.arbitration_id == 0x123 for m in got)
+    assert rel(net, got[0]) == pytest.approx((layout.crc_error_bits - 3) * BIT, abs=TS_TOL)
+    for bus in (a, plain, errors):
+        bus.shutdown()
+
+
+def test_sender_order_kept_under_jitter():
+    net = SimNetwork(seed=9, faults=FaultConfig(jitter_s=1e-3))
+    a, b = SimBus("rig0", network=net), SimBus("rig0", network=net)
+    for i in range(100):  # sent every 0.1 ms with up to 1 ms jitter: without the FIFO rule they would overtake
+        a.send(std(0x100, bytes([i])))
+        net.advance_to(net.time + 1e-4)
+    assert [m.data[0] for m in drain(b, 0.01)] == list(range(100))
+    a.shutdown(), b.shutdown()
+
+
+def test_flush_tx_buffer_discards_only_frames_not_on_the_wire():
+    net = SimNetwork(driven=True)
+    a, other, mon = (SimBus("rig0", network=net) for _ in range(3))
+    a.send(std(0x10))
+    net.advance_to(10e-6)  # 0x10 is on the wire
+    a.send(std(0x11))
+    other.send(std(0x12))
+    a.flush_tx_buffer()
+    net.advance_to(0.01)
+    assert [m.arbitration_id for m in drain(mon, 0)] == [0x10, 0x12]
+    for bus in (a, other, mon):
+        bus.shutdown()
+
+
+def test_next_event_time_reports_start_completion_and_periodic():
+    net = SimNetwork(driven=True)
+    a, b = SimBus("rig0", network=net), SimBus("rig0", network=net)
+    assert net.next_event_time() is None
+    net.advance_to(0.5)
+    a.send(std(0x000))
+    assert net.next_event_time() == 0.5  # the frame can start now
+    net.advance_to(0.5 + 1e-6)
+    assert net.next_event_time() == pytest.approx(0.5 + 50 * BIT, abs=1e-12)  # its end of frame
+    task = a.send_periodic(std(0x1), 0.2)
+    net.advance_to(0.6)
+    assert net.next_event_time() == pytest.approx(0.5 + 1e-6 + 0.2, abs=1e-12)
+    task.stop()
+    a.shutdown(), b.shutdown()
+
+
+def test_periodic_modify_data_and_restart():
+    net = SimNetwork(driven=True)
+    a, b = SimBus("rig0", network=net), SimBus("rig0", network=net)
+    task = a.send_periodic(std(0x5, b"\x01"), 0.01)
+    net.advance_to(0.015)
+    task.modify_data(std(0x5, b"\x02"))
+    net.advance_to(0.025)
+    task.stop()
+    net.advance_to(0.1)
+    task.start()  # restarts from now
+    net.advance_to(0.1005)
+    got = [(round(rel(net, m), 3), m.data[0]) for m in drain(b, 0)]
+    assert got == [(0.0, 1), (0.01, 1), (0.02, 2), (0.1, 2)]
+    task.stop()
+    a.shutdown(), b.shutdown()
