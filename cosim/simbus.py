@@ -501,7 +501,7 @@ class SimBus(can.BusABC):
     def _recv_internal(self, timeout):
         """A received frame or None; waits up to `timeout` s of simulated time (standalone), never in driven mode."""
         net = self.network
-        if timeout is None:
+        if timeout is None or not math.isfinite(timeout):
             return self._receive(net._now_ns + _seconds_to_ns(net.block_horizon_s), True), False
         return self._receive(net._now_ns + _seconds_to_ns(max(timeout, 0.0)), False), False
 
@@ -518,7 +518,7 @@ class SimBus(can.BusABC):
         """
         net = self.network
         with net._lock:
-            wait_forever = timeout is None
+            wait_forever = timeout is None or not math.isfinite(timeout)  # inf waits as None does; nan too
             span = net.block_horizon_s if wait_forever else max(timeout, 0.0)
             deadline = net._now_ns + _seconds_to_ns(span)
             while (msg := self._receive(deadline, wait_forever)) is not None:
@@ -572,7 +572,8 @@ class SimBus(can.BusABC):
 
     @staticmethod
     def _detect_available_configs():
-        names = SimNetwork.default().channels or ("rig0",)
+        default = SimNetwork._default  # do not create the default network just to list it
+        names = (default.channels if default is not None else ()) or ("rig0",)
         return [{"interface": "hcmsim", "channel": name} for name in names]
 
 

@@ -536,7 +536,8 @@ def test_asc_and_blf_read_back_frame_for_frame(tmp_path):
     stats = net.statistics()
     assert stats["error_frames"] > 0 and stats["dropped"] > 0  # the faults did act
     assert sum(m.is_error_frame for m in wire) == stats["error_frames"]
-    same_frames(wire, list(can.ASCReader(paths["asc"])), abs_tol=TS_TOL, error_frame_ids=False)  # ASC: 1 us, relative to the first
+    # ASC: 1 us, relative to the first frame
+    same_frames(wire, list(can.ASCReader(paths["asc"])), abs_tol=TS_TOL, error_frame_ids=False)
     blf = list(can.BLFReader(paths["blf"]))
     same_frames(wire, blf, abs_tol=TS_TOL)  # BLF: 1 ns offsets from a ms-truncated start
     assert blf[0].timestamp == pytest.approx(wire[0].timestamp, abs=TS_TOL)  # absolute time survives in BLF
@@ -650,3 +651,23 @@ def test_periodic_modify_data_and_restart():
     assert got == [(0.0, 1), (0.01, 1), (0.02, 2), (0.1, 2)]
     task.stop()
     a.shutdown(), b.shutdown()
+
+
+def test_frames_queued_before_shutdown_still_go_out_and_remote_frames_are_not_corrupted():
+    net = SimNetwork(faults=FaultConfig(corrupt_probability=1.0))
+    a, b = SimBus("rig0", network=net), SimBus("rig0", network=net)
+    a.send(std(0x10, is_remote_frame=True, dlc=2))
+    a.send(std(0x11, b"\x00"))
+    a.shutdown()
+    got = drain(b)
+    assert [(m.arbitration_id, m.is_remote_frame, m.dlc) for m in got] == [(0x10, True, 2), (0x11, False, 1)]
+    assert got[0].data == b"" and got[1].data[0].bit_count() == 1  # only the data frame had a bit flipped
+    assert net.statistics()["corrupted"] == 1
+    b.shutdown()
+
+
+def test_infinite_timeout_waits_like_none(net, pair):
+    a, b = pair
+    assert b.recv(math.inf) is None and net.time == 0.0
+    a.send(std(1))
+    assert b.recv(math.inf).arbitration_id == 1
