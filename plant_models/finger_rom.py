@@ -33,10 +33,13 @@ class FingerParams:
     """The reduced-order finger pair (SI)."""
 
     ribbon: RibbonParams = field(default_factory=RibbonParams)
-    loss_factor: float = 0.02            # PETG loss factor tan(delta) (assumed, DMA of PETG at 20 C: 0.01-0.03)
+    loss_factor: float = 0.1             # ribbon loss factor (2 x modal damping ratio; docs/parameters.md)
     load_offset: float = 0.01            # push point's offset from the middle, fraction of 2l (seeded imperfection)
     pad_stiffness: float = 2000.0        # contact stiffness of the silicone pad, N/m (assumed: 1 mm Ecoflex on PETG)
     pad_damping: float = 1.0             # contact damping, N s/m (assumed: about half critical on mode 1)
+    drag_coefficient: float = 1.2        # C_d of the ribbon moving broadside through air (assumed: flat plate of aspect
+                                         # ratio ~12, Hoerner, Fluid-Dynamic Drag 3-16: 1.2)
+    air_density: float = 1.2             # kg/m^3 (air at 20 C)
     payload_diameter: float = 0.0        # diameter of a payload held between the middles, m (0: none)
     payload_mass: float = 0.0            # kg
     friction: float = 1.0                # pad-payload friction coefficient (assumed: silicone coating, paper III)
@@ -64,6 +67,9 @@ class RomFinger:
         dphi = [np.gradient(ph, x, edge_order=2) for ph in phi]
         self.b = [float(np.trapezoid(d * d, x)) for d in dphi]
         self.M = [r.rho * r.area * float(np.trapezoid(ph * ph, x)) for ph in phi]
+        # quadratic air drag, projected on each mode on its own: Q_i = -c_i v_i |v_i|, c_i = rho C_d h int|phi_i|^3 / 2
+        self.drag = [0.5 * fp.air_density * fp.drag_coefficient * r.h * float(np.trapezoid(np.abs(ph) ** 3, x))
+                     for ph in phi]
         self.P = [r.buckling_load(0), r.buckling_load(1)]
         xF = 0.5 * L * (1.0 + 2.0 * fp.load_offset)
         self.phiF = [float(f(xF)) for f in shapes]
@@ -124,11 +130,13 @@ class RomFinger:
         N, dN1, dN2 = self.axial_force(q1, q2)
         fc, dfc_q, dfc_v = self.contact(q1, v1)
         c1, c2 = self.eta * P1 * b1, self.eta * P2 * b2
-        Q1 = -(P1 - N) * b1 * q1 - c1 * v1 + F * f1 + fc * self.cos_t
-        Q2 = -(P2 - N) * b2 * q2 - c2 * v2 + F * f2
+        d1, d2 = self.drag
+        Q1 = -(P1 - N) * b1 * q1 - c1 * v1 - d1 * v1 * abs(v1) + F * f1 + fc * self.cos_t
+        Q2 = -(P2 - N) * b2 * q2 - c2 * v2 - d2 * v2 * abs(v2) + F * f2
         J1 = [(-(P1 - N) * b1 + b1 * q1 * dN1 + dfc_q * self.cos_t) / M1, b1 * q1 * dN2 / M1,
-              (-c1 + dfc_v * self.cos_t) / M1, 0.0, f1 / M1]
-        J2 = [b2 * q2 * dN1 / M2, (-(P2 - N) * b2 + b2 * q2 * dN2) / M2, 0.0, -c2 / M2, f2 / M2]
+              (-c1 - 2.0 * d1 * abs(v1) + dfc_v * self.cos_t) / M1, 0.0, f1 / M1]
+        J2 = [b2 * q2 * dN1 / M2, (-(P2 - N) * b2 + b2 * q2 * dN2) / M2, 0.0, (-c2 - 2.0 * d2 * abs(v2)) / M2,
+              f2 / M2]
         return Q1 / M1, Q2 / M2, (J1, J2)
 
     def elastic_energy(self, q1, q2):

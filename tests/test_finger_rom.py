@@ -58,8 +58,8 @@ def test_push_above_the_fold_snaps_and_below_does_not():
 
 
 def test_energy_is_conserved_without_damping():
-    """loss_factor = 0, no contact: elastic + kinetic energy is constant through a full snap-through and back."""
-    f = RomFinger(FingerParams(ribbon=replace(RIBBON_PNEUMATIC, L_f=1.0), loss_factor=0.0))
+    """No internal damping, no air drag, no contact: elastic + kinetic energy is constant through snap-throughs."""
+    f = RomFinger(FingerParams(ribbon=replace(RIBBON_PNEUMATIC, L_f=1.0), loss_factor=0.0, drag_coefficient=0.0))
     q2_saddle = math.sqrt(2 * (f.r.D - f.P[1] / f.kax) / f.b[1])
     y0 = [0.0, q2_saddle, 3.0, 0.0]              # at the saddle, moving: above the barrier, it crosses again and again
     E0 = f.elastic_energy(*y0[:2]) + f.kinetic_energy(*y0[2:])
