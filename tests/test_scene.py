@@ -1,0 +1,67 @@
+"""Scene validation through the CLI: one line naming key, value and what is allowed; exit 2; no output left."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from cosim.scene import load_scene
+
+ROOT = Path(__file__).resolve().parents[1]
+DEMO = (ROOT / "scenes" / "pneumatic_snap.toml").read_text()
+
+
+def hcm(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "cosim.cli", *args], capture_output=True, text=True, cwd=cwd,
+                          timeout=300)
+
+
+@pytest.mark.parametrize("edit, expect", [
+    (("[supply]", "[supply]\npresure_kPa = 100"), ["presure_kPa", "did you mean 'pressure_kPa'"]),
+    (("pressure_kPa = 150.0", 'pressure_kPa = "high"'), ["[supply].pressure_kPa", "'high'", "a number"]),
+    (("pressure_kPa = 150.0", "pressure_kPa = -20.0"), ["[supply].pressure_kPa", "-20.0", ">= 0"]),
+    (("[supply]", "[chamber]\ndead_volume_cm3 = -1.0\n[supply]"), ["dead_volume_cm3", "-1.0", "> 0"]),
+    (("method = \"sdirk2\"", "method = \"euler\""), ["method", "'euler'", "'sdirk2'"]),
+    (("duration_s = 0.6", "duration_s = 0.6\nfingers = 'rom'"), ["fingers", "did you mean 'finger'"]),
+    (("t_s = 0.3", "t_s = 0.05"), ["t_s", "0.05", "must not precede"]),
+    (("inlet_valve_cmd = 1.0", "inlet_valve_cmd = 1.5"), ["inlet_valve_cmd", "1.5", "<= 1"]),
+])
+def test_bad_scene_gives_one_line_exit_2_and_no_output(tmp_path, edit, expect):
+    scene = tmp_path / "bad.toml"
+    scene.write_text(DEMO.replace(*edit, 1))
+    out = tmp_path / "out"
+    r = hcm("run", str(scene), "--out", str(out))
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and "Traceback" not in r.stderr
+    for text in expect:
+        assert text in lines[0]
+    assert not out.exists() and not list(tmp_path.glob(".out.*"))
+
+
+def test_missing_scene_file(tmp_path):
+    r = hcm("run", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "no such scene file" in r.stderr
+
+
+def test_scene_values_convert_to_si():
+    s = load_scene(ROOT / "scenes" / "pneumatic_snap.toml")
+    assert s.params.env.supply_pressure - s.params.env.atmosphere_pressure == pytest.approx(150e3)
+    assert s.numerics.step == pytest.approx(1e-4) and s.macro_step == pytest.approx(5e-4)
+    assert s.commands[0].t == pytest.approx(0.1) and s.commands[0].values == {"inlet_valve_cmd": 1.0}
+
+
+def test_a_scene_imports_only_what_it_uses(tmp_path):
+    """The ROM scene builds no CAN bus, no pymunk fingers and no FMU: their libraries are never imported."""
+    code = ("import sys; from cosim.cli import main; "
+            f"rc = main(['run', {str(ROOT / 'scenes' / 'pneumatic_below_threshold.toml')!r}, '--out', "
+            f"{str(tmp_path / 'o')!r}]); "
+            "print(sorted(m for m in ('can', 'pymunk', 'fmpy', 'cantools', 'control', 'pythonfmu') "
+            "if m in sys.modules)); sys.exit(rc)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip().splitlines()[-1] == "[]"
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert summary["snap"]["triggered"] is False
