@@ -1,11 +1,12 @@
 """Grasp-and-lift with the pymunk fingers, and the payload capacity by bisection (SI).
 
 Protocol (:class:`GraspProtocol`): the payload rests on the table between the open fingers, centred at the height of
-their middles; both bending units push the middles closed with ``close_force`` for ``close_time`` and then let go
-(the bistable fingers hold without force); after ``settle_time`` the base lifts at ``lift_speed`` by
+their middles; both bending units push the middles closed with ``close_force_factor`` times the chain's snap force
+for ``close_time``, then the push ramps to zero over ``release_time`` (the bistable fingers hold without force);
+after ``settle_time`` the base lifts at ``lift_speed`` by
 ``lift_distance`` and then holds still for ``hold_time``. Slip is the payload's drop relative to the base from the
 start of the lift to the end (elastic sag of the fingers included). Held: the payload is off the table at the end
-and its slip is below ``slip_limit``.
+and its slip is below ``slip_limit`` (a run stops early once the slip exceeds it).
 """
 
 import math
@@ -13,14 +14,19 @@ from dataclasses import dataclass, replace
 
 from plant_models.payload import PayloadParams, TableParams
 from plant_models.pymunk_finger import ChainGeometry, ChainParams, PymunkFingers
-from plant_models.ribbon import RibbonParams
+from plant_models.ribbon import RIBBON_PNEUMATIC, RibbonParams
+
+# The pneumatic ribbon with the buckled dome's bending rigidity, about 11x the flat ribbon's (paper II.A, ref. [22]):
+# what lets the planar 0.381 mm finger hold the 44 g roll (the flat ribbon's squeeze is too small, docs).
+RIBBON_PNEUMATIC_DOME = RIBBON_PNEUMATIC.with_(rigidity_factor=11.0)
 
 
 @dataclass(frozen=True)
 class GraspProtocol:
-    close_force_factor: float = 1.5   # closing push, times the chain's static snap force (assumed: like the motor)
-    close_time: float = 0.08          # s
-    settle_time: float = 0.15         # s after the push ends
+    close_force_factor: float = 2.0   # closing push, times the chain's static snap force (assumed)
+    close_time: float = 0.15          # s at full push
+    release_time: float = 0.05        # s, the push ramps down to zero (a chamber venting; a step rebounds)
+    settle_time: float = 0.1          # s after the push ends
     lift_speed: float = 0.05          # m/s (assumed: a slow pick)
     lift_distance: float = 0.02       # m
     hold_time: float = 2.0            # s, held still after the lift (issue: at least 2 s)
@@ -49,7 +55,11 @@ def grasp_and_lift(ribbon: RibbonParams, chain: ChainParams, payload: PayloadPar
     def run(duration, force):
         for _ in range(max(1, round(duration / h))):
             fingers.step(h, force)
+            if abs(fingers.slip) > protocol.slip_limit:
+                return                                 # dropped: the rest of the protocol cannot undo it
     run(protocol.close_time, lambda w, wd: F_close)
+    t_release = fingers.time + protocol.release_time
+    run(protocol.release_time, lambda w, wd: F_close * max(0.0, t_release - fingers.time) / protocol.release_time)
     run(protocol.settle_time, lambda w, wd: 0.0)
     fingers.mark_slip_reference()
     fingers.lift(protocol.lift_speed)

@@ -20,12 +20,14 @@ class PayloadParams:
 
     kind: str = "tape_roll"
     mass: float = 0.044              # kg (paper IV.B)
-    outer_diameter: float = 0.040    # m (assumed: a 44 g roll of 19 mm wide PVC tape, grasped across its face)
-    inner_diameter: float = 0.025    # m (assumed: its core)
+    outer_diameter: float = 0.030    # m (assumed: the planar pair holds rolls up to ~33 mm across, docs)
+    inner_diameter: float = 0.016    # m (assumed: its core)
     width: float = 0.030             # box: horizontal size, m
     height: float = 0.030            # box: vertical size, m
     height_offset: float = 0.0       # payload centre above the fingers' middles at the grasp, m
     elasticity: float = 0.0          # restitution (assumed: soft silicone contact)
+    centred: bool = True             # held on the symmetry line by a frictionless vertical guide (assumed: the
+                                     # planar pair is laterally unstable in its negative-stiffness range, docs)
 
     def validate(self):
         if self.kind not in KINDS:
@@ -57,8 +59,12 @@ class PayloadBody:
     min_feature: float               # smallest radius-like size, for the tunnelling check, m
 
 
-def add_payload(pymunk, space, p: PayloadParams, position):
-    """Add the payload's body and shape to ``space`` with its centre at ``position`` (world, m)."""
+def add_payload(pymunk, space, p: PayloadParams, position, guide_body=None):
+    """Add the payload's body and shape to ``space`` with its centre at ``position`` (world, m).
+
+    A centred payload slides on a vertical guide line through ``position`` fixed to ``guide_body`` (the gripper
+    base; the static body if None): it moves freely up and down and turns, but not sideways.
+    """
     p.validate()
     x, y = position
     if p.kind == "box":
@@ -73,6 +79,9 @@ def add_payload(pymunk, space, p: PayloadParams, position):
         shape = pymunk.Circle(body, R)
         half, feature = R, R
     body.position = (x, y)
+    if p.centred:
+        space.add(pymunk.GrooveJoint(space.static_body if guide_body is None else guide_body, body,
+                                     (x, y + 1.0), (x, y - 1.0), (0.0, 0.0)))
     shape.friction = 1.0
     shape.elasticity = p.elasticity
     shape.filter = pymunk.ShapeFilter(categories=PAYLOAD_CATEGORY)

@@ -451,7 +451,7 @@ class PymunkFingers:
         if payload is not None:
             from plant_models.payload import add_payload, add_table
             y_mid = -0.5 * ribbon.chord * math.cos(ribbon.tilt)
-            self.payload = add_payload(pymunk, space, payload, (0.0, y_mid + payload.height_offset))
+            self.payload = add_payload(pymunk, space, payload, (0.0, y_mid + payload.height_offset), self.base)
             self._min_radius = min(self._min_radius, self.payload.min_feature)
             if table is not None:
                 self.table = add_table(pymunk, space, table, self.payload.bottom)
@@ -687,11 +687,13 @@ class PusherProtocol:
 
 @dataclass(frozen=True)
 class SnapResult:
-    """Times of a pushed snap, s: the ribbon leaves the pusher (onset) and touches the other finger (closed)."""
+    """A pushed snap of one mirrored finger. Times in s from the start of the push: ``t_onset`` the finger leaves the
+    open well (a force above the snap force: at once, t = 0; a pusher: when the ribbon runs ahead of it);
+    ``t_closed`` its pad first touches the other finger (the mirror plane)."""
 
     t_onset: float
     t_closed: float
-    push_force_max: float           # largest pusher force, N (magnitude)
+    push_force_max: float           # largest push, N (magnitude)
     gap_open: float                 # m
     t: np.ndarray
     w: np.ndarray
@@ -702,33 +704,52 @@ class SnapResult:
         return self.t_closed - self.t_onset
 
 
+def _snap_run(ribbon, chain, law, t_max, record_every, onset):
+    """Step a mirrored finger under law(fingers, w, w_dot) until its pad touches the mirror plane."""
+    fingers = PymunkFingers(ribbon, chain, mirror=True)
+    ts, ws, gaps = [0.0], [fingers.w], [fingers.gap]
+    gap_open, f_max, last = fingers.gap, 0.0, {"F": 0.0}
+    t_onset = None
+
+    def force(w, wd):
+        last["F"] = law(fingers, w, wd)
+        return last["F"]
+    while fingers.time < t_max:
+        fingers.step(record_every, force)
+        ts.append(fingers.time); ws.append(fingers.w); gaps.append(fingers.gap)
+        f_max = max(f_max, abs(last["F"]))
+        t_onset = onset(t_onset, fingers, last["F"])
+        if fingers.touching_mirror():
+            return SnapResult(fingers.time if t_onset is None else t_onset, fingers.time, f_max, gap_open,
+                              np.array(ts), np.array(ws), np.array(gaps))
+    raise NumericalError(f"snap: the finger did not close within t_max = {t_max} s")
+
+
+def force_snap(ribbon: RibbonParams, chain: ChainParams = ChainParams(), push=None, push_factor=1.5, t_max=0.5,
+               record_every=1e-4):
+    """Push the open, resting finger's middle with a constant force from t = 0 until it touches the other finger.
+
+    ``push``: force magnitude (N); default ``push_factor`` x the planar-theory snap force (ribbon.snap_force).
+    """
+    from plant_models.ribbon import snap_force
+    F = -(push if push is not None else push_factor * snap_force(ribbon))
+
+    if -F <= ChainGeometry(ribbon, chain).snap_point()[0]:
+        raise ConfigError(f"force_snap push = {-F:.4g} N: must exceed the chain's snap force")
+    return _snap_run(ribbon, chain, lambda f, w, wd: F, t_max, record_every, lambda t_on, fingers, F: 0.0)
+
+
 def pusher_snap(ribbon: RibbonParams, chain: ChainParams = ChainParams(), pusher: PusherProtocol = PusherProtocol(),
                 record_every=1e-4):
-    """Push one mirrored finger closed with ``pusher``; returns a :class:`SnapResult` (NumericalError if it never
-    closes within pusher.t_max)."""
-    fingers = PymunkFingers(ribbon, chain, mirror=True)
-    w_start = fingers.w
-    t_contact_end, f_max, in_contact = None, 0.0, False
-    ts, ws, gaps = [0.0], [fingers.w], [fingers.gap]
-    state = {"F": 0.0}
+    """Drive the middle with a position-controlled ``pusher``; onset is when the ribbon leaves it."""
+    w_start = ChainGeometry(ribbon, chain).open_state()[0]
+    w_start = ChainGeometry(ribbon, chain).middle(w_start)
+    state = {"touching": False}
 
-    def law(w, wd):
-        F = pusher.force(fingers.time, w, wd, w_start)
-        state["F"] = F
-        return F
-    gap_open = fingers.gap
-    while fingers.time < pusher.t_max:
-        fingers.step(record_every, law)
-        ts.append(fingers.time); ws.append(fingers.w); gaps.append(fingers.gap)
-        F = state["F"]
-        f_max = max(f_max, -F)
+    def onset(t_on, fingers, F):
         if F < 0.0:
-            in_contact, t_contact_end = True, None
-        elif in_contact and t_contact_end is None:
-            t_contact_end = fingers.time
-        if fingers.touching_mirror():
-            if t_contact_end is None:
-                t_contact_end = fingers.time
-            return SnapResult(t_contact_end, fingers.time, f_max, gap_open, np.array(ts), np.array(ws),
-                              np.array(gaps))
-    raise NumericalError(f"pusher_snap: the finger did not close within t_max = {pusher.t_max} s")
+            state["touching"] = True
+            return None
+        return fingers.time if t_on is None and state["touching"] else t_on
+    return _snap_run(ribbon, chain, lambda f, w, wd: pusher.force(f.time, w, wd, w_start), pusher.t_max,
+                     record_every, onset)

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from cosim.errors import NumericalError
+from cosim.errors import ConfigError, NumericalError
 from plant_models.chain_reference import ChainReference
-from plant_models.pymunk_finger import ChainGeometry, ChainParams, PusherProtocol, PymunkFingers
+from plant_models.pymunk_finger import ChainGeometry, ChainParams, PusherProtocol, PymunkFingers, force_snap
 from plant_models.ribbon import RIBBON_MOTOR, RIBBON_PNEUMATIC
 
 NO_GRAVITY = ChainParams(N=16, gravity=0.0)
@@ -134,3 +134,17 @@ def test_pusher_force_is_one_sided():
     p = PusherProtocol()
     assert p.force(0.0, 0.01, 0.0, 0.01) <= 0.0
     assert p.force(0.0, 0.005, 0.0, 0.01) == 0.0             # ribbon ahead of the pusher: no pull
+
+
+def test_motor_finger_snaps_in_the_measured_time_under_the_stated_protocol():
+    """Paper Fig. 3C: 45.8 +- 6.7 ms. Protocol (docs/pymunk_finger.md): a constant push of 1.5 x the planar snap
+    force on the resting open finger from t = 0 until its pad touches the other finger. Other protocols give other
+    times (the docs' sensitivity table): this pins the documented one."""
+    r = force_snap(RIBBON_MOTOR, ChainParams(N=16))
+    assert 45.8e-3 - 6.7e-3 <= r.duration <= 45.8e-3 + 6.7e-3
+    assert r.gap_open == pytest.approx(0.0936, abs=1e-3)     # Eq. 2 with the chain's w0 and the 10 deg tilt
+
+
+def test_force_below_snap_force_is_refused():
+    with pytest.raises(ConfigError, match="snap force"):
+        force_snap(RIBBON_MOTOR, ChainParams(N=16), push_factor=0.5)
