@@ -8,11 +8,14 @@ import argparse
 import importlib
 import sys
 
-from cosim.errors import BenchError
+from cosim.errors import BenchError, NumericalError
+from plant_models.errors import PlantNumericalError
 
 # verb -> module; imported only when that verb runs, so `hcm run` never imports python-can unless the scene needs it.
 COMMANDS = {
     "run": "cosim.commands.run",
+    "fmu": "cosim.commands.fmu",
+    "bench": "controller.cli_bench",
 }
 
 
@@ -35,11 +38,11 @@ def main(argv=None):
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except BenchError as exc:
+    except (BenchError, PlantNumericalError) as exc:
         if args.debug:
             raise
         print(f"error: {exc}", file=sys.stderr)
-        return exc.exit_status
+        return exc.exit_status if isinstance(exc, BenchError) else NumericalError.exit_status
     except KeyboardInterrupt:
         print("error: interrupted", file=sys.stderr)
         return 130
