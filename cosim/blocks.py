@@ -15,8 +15,8 @@ import collections
 import difflib
 import logging
 import shutil
+import sys
 import tempfile
-from ctypes import byref
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
@@ -201,6 +201,7 @@ class FmuBlock(Block):
                          for kind in ("Real", "Integer", "Boolean", "String")}
         self._out = {}
         self._stale = False
+        self._worst = 0      # worst FMI status returned so far (3 error, 4 fatal)
 
     @staticmethod
     def _feedthrough(md, inputs, override):
@@ -227,6 +228,7 @@ class FmuBlock(Block):
         from fmpy import extract
         from fmpy.fmi2 import FMU2Slave
 
+        self._worst = 0
         self._unzipdir = tempfile.mkdtemp(prefix=f"cosim_{self.name}_")
         extract(str(self.path), self._unzipdir)
         md = self.model_description
@@ -250,13 +252,14 @@ class FmuBlock(Block):
         from fmpy.fmi1 import calloc, free
         from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions,
                                fmi2CallbackLoggerTYPE)
-        from fmpy.logging import addLoggerProxy
 
+        # Not fmpy.logging.addLoggerProxy: its C proxy keeps one global pointer to the last logger registered, so
+        # with two FMUs one block's messages reach the other's logger, and a freed block leaves a dangling pointer.
+        # The message arrives unformatted: an FMU that passes printf arguments shows its format string.
         callbacks = fmi2CallbackFunctions()
         callbacks.logger = fmi2CallbackLoggerTYPE(self._on_log)
         callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        addLoggerProxy(byref(callbacks))  # formats the printf-style message before it reaches _on_log
         return callbacks
 
     def _on_log(self, env, instance, status, category, message):
@@ -276,19 +279,30 @@ class FmuBlock(Block):
         try:
             return getattr(self._fmu, method)(*args, **kwargs)
         except FMICallException as exc:
+            self._worst = max(self._worst, exc.status)
             text = f"FMU {self.name}: {exc.function} failed ({_FMI_STATUS_NAMES[exc.status]}){self._logged()}"
             raise (NumericalError if exc.status == 2 else InterfaceError)(text) from exc
 
     def terminate(self):
+        """Terminate and free the instance, as far as FMI 2.0 allows after the worst status seen.
+
+        After fmi2Error only fmi2FreeInstance may be called; after fmi2Fatal nothing (pythonfmu has then already
+        released its Python objects, and a further call would use them after they were freed), so the instance and
+        its library are left as they are.
+        """
         if self._fmu is not None:
-            try:
-                self._fmu.terminate()
-            except Exception:  # an FMU that already failed may refuse terminate; freeing it is what matters
-                pass
-            self._fmu.freeInstance()
-            self._fmu.freeLibrary()
+            if self._worst < 3:
+                try:
+                    self._call("terminate")
+                except (InterfaceError, NumericalError):   # _call noted the status; free as far as it allows
+                    pass
+            if self._worst < 4:
+                self._fmu.freeInstance()
+                self._fmu.freeLibrary()
             self._fmu = None
         if self._unzipdir:
+            # pythonfmu's binary put the FMU's resources/ on sys.path; take it off again with the files
+            sys.path[:] = [p for p in sys.path if not p.startswith(self._unzipdir)]
             shutil.rmtree(self._unzipdir, ignore_errors=True)
             self._unzipdir = None
 
