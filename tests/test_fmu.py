@@ -310,3 +310,15 @@ def test_hcm_fmu_build_command(tmp_path, capsys):
     args = parser.parse_args(["fmu", "build", "--finger", "pymunk", "--out", str(tmp_path / "p")])
     with pytest.raises(ConfigError, match=r"finger = 'pymunk': GripperPlant offers only the reduced-order finger"):
         args.func(args)
+
+
+def test_input_out_of_range_is_logged_and_refused(fmu, caplog):
+    block = FmuBlock("plant", fmu)
+    block.initialize(0.0)
+    try:
+        with caplog.at_level(logging.INFO, logger="cosim.fmu.plant"):
+            with pytest.raises(InterfaceError, match=r"fmi2SetReal failed .*input inlet_valve_cmd = 1.5 is not "
+                                                     r"allowed: must be in \[0, 1\]"):
+                block.set_input("inlet_valve_cmd", 1.5)
+    finally:
+        block.terminate()
