@@ -375,8 +375,8 @@ class Master:
 
     def run(self):
         """Initialize, step to the stop time, terminate; return a :class:`MasterResult`."""
-        self.initialize()
         try:
+            self.initialize()
             times, rows = [self.time], [self._row()]
             if self.settings.adaptive is None:
                 steps, rejected = self._run_fixed(times, rows)
