@@ -222,9 +222,26 @@ class ChainGeometry:
         forces, shapes = [], []
         for w in w_values:
             th, F, lam = self.equilibrium(th, force=F, w_target=float(w), lam=lam)
+            v = self._unstable_direction(th, F, lam)
+            for amp in (0.01, 0.03, 0.1):        # a nearly symmetric chain can stay on the unstable symmetric
+                if v is None:                    # branch: step off it along the unstable mode until Newton lands
+                    break                        # on a stable equilibrium
+                try:
+                    trial = self.equilibrium(th + amp * v, force=F, w_target=float(w), lam=lam)
+                except NumericalError:
+                    continue
+                if self._unstable_direction(*trial) is None:
+                    (th, F, lam), v = trial, None
             forces.append(F)
             shapes.append(th.copy())
         return np.array(forces), shapes
+
+    def _unstable_direction(self, theta, force, lam):
+        """Direction (in theta) in which an equilibrium with the middle held is unstable, or None if stable."""
+        C = np.vstack([self.constraint_jacobian(theta), self.a * np.cos(theta) * self.mid_mask])
+        Z = np.linalg.svd(C)[2][3:].T
+        ev, vec = np.linalg.eigh(Z.T @ self.stiffness_at(theta, lam, force) @ Z)
+        return Z @ vec[:, 0] if ev[0] < 0.0 else None
 
     def snap_point(self, samples=200):
         """Limit point of the open well under a closing push: (snap force > 0 in N, w at the limit in m).
@@ -406,8 +423,11 @@ class PymunkFingers:
 
     ``w``/``w_dot``: middle deflection from the chord and its rate (m, m/s, + toward open; the mean over the fingers);
     ``gap``: centre-line gap between the ribbons' middles (m; the pads' surfaces are ``2 * pad_radius`` closer);
-    ``squeeze``: normal force of the fingers on the payload (N, mean per finger); ``payload_position`` (m);
-    ``payload_held``. ``mirrored``: True when one finger is simulated against its mirror plane (no payload).
+    ``squeeze``: normal force of the fingers on the payload (N, mean per finger); ``payload_position`` (m, from the
+    base); ``slip`` (m, drop relative to the base since ``mark_slip_reference()``); ``payload_held``.
+    ``mirrored``: True when one finger is simulated against its mirror plane (no payload; a payload is always held
+    between two simulated fingers). ``step(h, force_fn)`` calls ``force_fn(w, w_dot)`` once per finger and sub-step
+    with that finger's own middle deflection.
     """
 
     def __init__(self, ribbon: RibbonParams = RIBBON_PNEUMATIC, chain: ChainParams = ChainParams(),
@@ -519,6 +539,19 @@ class PymunkFingers:
         if self._slip_ref is None or self.payload is None:
             return 0.0
         return float(self._slip_ref[1] - self.payload_position[1])
+
+    @property
+    def payload_held(self):
+        """Whether the payload is off the table and touched by a finger's pad."""
+        if self.payload is None or self.payload_on_table():
+            return False
+        finger_shapes = {id(s) for f in self.fingers for s in f.shapes}
+        touched = [False]
+
+        def check(arb):
+            touched[0] = touched[0] or any(id(s) in finger_shapes for s in arb.shapes)
+        self.payload.body.each_arbiter(check)
+        return touched[0]
 
     def payload_on_table(self):
         """Whether the payload touches the table."""

@@ -60,3 +60,12 @@ def test_tape_roll_is_an_annulus():
 def test_bad_payload_is_refused_naming_the_field(change, field):
     with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
         replace(PayloadParams(), **change).validate()
+
+
+def test_payload_held_output_follows_the_grasp():
+    f = PymunkFingers(RIBBON_PNEUMATIC_DOME, ChainParams(), payload=PayloadParams(), table=GraspProtocol().table)
+    assert not f.payload_held                                 # on the table, untouched
+    F = -2.0 * f.geom.snap_point()[0]
+    for _ in range(150):
+        f.step(1e-3, lambda w, wd: F)
+    assert f.payload_held and f.squeeze > 0.05                # pinched (and lifted off the table by the squeeze)
