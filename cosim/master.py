@@ -117,14 +117,14 @@ class Diagram:
 
     def connect(self, source, destination):
         """Wire output ``source`` ("block.port") to input ``destination``."""
-        src = self._port(source, "output")
-        dst = self._port(destination, "input")
+        src = self.resolve(source, "output")
+        dst = self.resolve(destination, "input")
         self._check_undriven(dst, destination)
         self.connections.append(src + dst)
 
     def fix(self, destination, value):
         """Hold input ``destination`` ("block.port") at a constant ``value``."""
-        dst = self._port(destination, "input")
+        dst = self.resolve(destination, "input")
         self._check_undriven(dst, destination)
         self.fixed[dst] = value
 
@@ -134,7 +134,8 @@ class Diagram:
         if drivers:
             raise ConfigError(f"{text}: input already driven by {drivers[0]}; an input takes exactly one driver")
 
-    def _port(self, text, kind):
+    def resolve(self, text, kind):
+        """(block name, port) of "block.port", checked to be an existing port of that kind."""
         block_name, dot, port = str(text).partition(".")
         if not dot or not port:
             raise ConfigError(f"port {text!r} is not allowed: write 'block.port'")
@@ -242,18 +243,17 @@ class Master:
         else:
             self.order = diagram.gauss_seidel_order()
         self.blocks = [diagram.blocks[n] for n in self.order]
-        self._record = [diagram._port(name, "output") for name in settings.record]
+        self._record = [diagram.resolve(name, "output") for name in settings.record]
         self._getters = [(diagram.blocks[b].get_output, p) for b, p in self._record]
         self._make_grid()
         self._make_plan()
         if settings.adaptive is not None:
-            self._controlled = [diagram._port(name, "output") for name in settings.adaptive.outputs]
+            self._controlled = [diagram.resolve(name, "output") for name in settings.adaptive.outputs]
             stuck = [b.name for b in self.blocks if not b.can_rollback]
             if stuck:
                 raise ConfigError(f"adaptive step needs every block to roll back; {', '.join(stuck)} cannot "
                                   f"(an FMU needs canGetAndSetFMUstate, a Python object get_state/set_state)")
         self.n = 0
-        self._initialized = False
 
     # --- grid ------------------------------------------------------------------------------------------------------
     def _make_grid(self):
@@ -326,12 +326,10 @@ class Master:
             if names:
                 b.set_inputs(names, [src.get_output(p) for src, p in reads])
         self.n = 0
-        self._initialized = True
 
     def terminate(self):
         for b in self.blocks:
             b.terminate()
-        self._initialized = False
 
     @property
     def time(self):
