@@ -6,6 +6,7 @@
 
 import math
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
 
@@ -39,9 +40,9 @@ class Progress:
 
     INPUTS = OUTPUTS = ()
 
-    def __init__(self, duration):
+    def __init__(self, duration, label):
         from tqdm import tqdm
-        self.bar = tqdm(total=duration, unit="sim s", bar_format="{l_bar}{bar}| {n:.3f}/{total:.3f} s "
+        self.bar = tqdm(total=duration, desc=label, unit="sim s", bar_format="{l_bar}{bar}| {n:.3f}/{total:.3f} s "
                         "[{elapsed}<{remaining}]", file=sys.stderr)
 
     def set_input(self, name, value):
@@ -58,26 +59,81 @@ class Progress:
         self.bar.close()
 
 
-def build_plant_block(scene):
+def build_plant_block(scene, numerics, workdir):
+    """The plant as a block: GripperPlant in process, or GripperPlant.fmu built from the same code (into workdir)."""
     if scene.plant == "fmu":
-        raise SceneError(f"{scene.path}: plant = 'fmu' is not available in this build yet")
+        from cosim.fmu_build import build_fmu, plant_fmu_block
+        fmu = build_fmu(workdir, finger=scene.finger)
+        return plant_fmu_block(fmu, params=scene.params, numerics=numerics)
     if scene.finger != "rom":
         raise SceneError(f"{scene.path}: finger = {scene.finger!r} is not available in this build yet")
     from plant_models.gripper import GripperPlant
-    return PythonBlock("plant", GripperPlant(scene.params, scene.numerics))
+    return PythonBlock("plant", GripperPlant(scene.params, numerics))
 
 
 def run_scene(scene, progress=None):
-    """Simulate a validated scene; raises NumericalError (nothing written) when the integration fails."""
+    """Simulate a validated scene; raises NumericalError (nothing written) when the integration fails.
+
+    With ``scene.error_estimate`` the scene runs a second time at half the integration step, and the summary's
+    ``numerics.error_estimate`` reports the difference (docs/numerics.md).
+    """
     progress = sys.stderr.isatty() if progress is None else progress
+    t, columns, wall, cpu, plant = _simulate(scene, scene.numerics, progress, "run")
+    summary = summarize(scene, t, columns, wall, cpu, plant, scene.numerics)
+    if scene.error_estimate:
+        finer = halved(scene.numerics)
+        t2, columns2, wall2, cpu2, plant2 = _simulate(scene, finer, progress, "error check")
+        summary2 = summarize(scene, t2, columns2, wall2, cpu2, plant2, finer)
+        summary["numerics"]["error_estimate"] = error_estimate(scene.numerics, columns, summary, columns2,
+                                                               summary2, cpu2)
+    return RunResult(t, columns, summary, scene)
+
+
+def halved(numerics):
+    """The same numerics at half the step (or, for the adaptive path, a 100x tighter tolerance)."""
+    from dataclasses import replace
+    if numerics.method == "scipy":
+        return replace(numerics, scipy_rtol=numerics.scipy_rtol / 100.0)
+    return replace(numerics, step=numerics.step / 2.0)
+
+
+def error_estimate(numerics, cols, summary, cols_fine, summary_fine, cpu_fine):
+    """Differences between the run and its half-step twin; for a method of order p the run's own error is about
+    ``2^p / (2^p - 1)`` times that difference (Richardson), p = 2 for sdirk2, 4 for rk4."""
+    order = {"sdirk2": 2, "rk4": 4}.get(numerics.method)
+    factor = 2.0 ** order / (2.0 ** order - 1.0) if order else 1.0
+
+    def worst(name, scale):
+        return float(np.max(np.abs(cols[name][1] - cols_fine[name][1]))) * scale * factor
+
+    def diff(section, key):
+        a, b = summary[section][key], summary_fine[section][key]
+        return None if a is None or b is None else abs(a - b) * factor
+
+    return {
+        "reference": "half step" if order else "rtol / 100",
+        "richardson_factor": factor,
+        "chamber_pressure_kPa": worst("chamber_pressure", 1e-3),
+        "finger_gap_mm": worst("finger_gap", 1e3),
+        "snap_t_start_ms": None if diff("snap", "t_start_s") is None else diff("snap", "t_start_s") * 1e3,
+        "snap_duration_ms": diff("snap", "duration_ms"),
+        "snap_pressure_kPa": diff("snap", "pressure_kPa"),
+        "triggered_agrees": summary["snap"]["triggered"] == summary_fine["snap"]["triggered"],
+        "check_cpu_time_s": cpu_fine,
+    }
+
+
+def _simulate(scene, numerics, progress, label):
+    """One pass of the scene with the given numerics: (time, columns, wall s, cpu s, plant block)."""
     diagram = Diagram()
-    plant = diagram.add(build_plant_block(scene))
+    workdir = tempfile.TemporaryDirectory(prefix="hcm-fmu-") if scene.plant == "fmu" else None
+    plant = diagram.add(build_plant_block(scene, numerics, workdir and workdir.name))
     diagram.add(PythonBlock("schedule", Schedule(scene.commands, INPUTS)))
     for name in INPUTS:
         diagram.connect(f"schedule.{name}", f"plant.{name}")
     bar = None
     if progress:
-        bar = Progress(scene.duration)
+        bar = Progress(scene.duration, label)
         diagram.add(PythonBlock("progress", bar))
     record = [f"plant.{n}" for n in RECORDED] + [f"schedule.{n}" for n in INPUTS]
     settings = MasterSettings(step=scene.macro_step, stop_time=scene.duration, record=record)
@@ -89,6 +145,8 @@ def run_scene(scene, progress=None):
     finally:
         if bar is not None:
             bar.close()
+        if workdir is not None:
+            workdir.cleanup()
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     columns = {}
     for name in RECORDED:
@@ -96,8 +154,7 @@ def run_scene(scene, progress=None):
     for name in INPUTS:
         columns[name] = ("1", np.asarray(result[f"schedule.{name}"], dtype=float))
     _check_finite(scene, result.time, columns)
-    summary = summarize(scene, result.time, columns, wall, cpu, plant)
-    return RunResult(result.time, columns, summary, scene)
+    return result.time, columns, wall, cpu, plant
 
 
 def _check_finite(scene, t, columns):
@@ -107,7 +164,7 @@ def _check_finite(scene, t, columns):
             raise NumericalError(f"{scene.path}: {name} is not finite at t = {t[bad[0]]:.6g} s: the run blew up")
 
 
-def summarize(scene, t, columns, wall, cpu, plant_block):
+def summarize(scene, t, columns, wall, cpu, plant_block, numerics):
     model = GripperModel(scene.params)
     col = {k: v for k, (_, v) in columns.items()}
     band = model.band()
@@ -137,7 +194,7 @@ def summarize(scene, t, columns, wall, cpu, plant_block):
         "model": {"snap_pressure_kPa": model.snap_pressure() / 1e3,
                   "supply_pressure_kPa": (scene.params.env.supply_pressure
                                           - scene.params.env.atmosphere_pressure) / 1e3},
-        "numerics": {"method": scene.numerics.method, "step_s": scene.numerics.step,
+        "numerics": {"method": numerics.method, "step_s": numerics.step,
                      "macro_step_s": scene.macro_step, **{k: _plain(v) for k, v in stats.items()}},
     }
 

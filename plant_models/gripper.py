@@ -227,8 +227,7 @@ class GripperPlant:
         self._opening_cache = {}
         self.x = self.model.initial_state()
         self.time = t0
-        self.stats = {"steps": 0, "newton_iterations": 0, "halvings": 0, "substeps_for_stability": 0,
-                      "max_error_estimate": 0.0, "rhs_evaluations": 0}
+        self.stats = {"steps": 0, "newton_iterations": 0, "halvings": 0, "substeps_for_stability": 0}
         self._out = None
 
     # ---- ports -----------------------------------------------------------------------------------------------
@@ -273,7 +272,7 @@ class GripperPlant:
         if num.method == "scipy":
             x, nfev = ig.scipy_advance(self.model.rhs, self.model.jacobian, t, t_end, self.x,
                                        rtol=num.scipy_rtol, atol=self.model.atol * 1e-4)
-            self.stats["rhs_evaluations"] += nfev
+            self.stats["rhs_evaluations"] = self.stats.get("rhs_evaluations", 0) + nfev
             self._commit(t_end, x)
         else:
             n = max(1, math.ceil(h / num.step - 1e-9))
@@ -292,7 +291,7 @@ class GripperPlant:
         while todo:
             ts, hs = todo.pop(0)
             try:
-                x, iters, err = ig.sdirk2_step(model.rhs, model.jacobian, ts, self.x, hs, model.atol, rtol)
+                x, iters, _ = ig.sdirk2_step(model.rhs, model.jacobian, ts, self.x, hs, model.atol, rtol)
                 self._check_bounds(ts + hs, x)
             except ig.ConvergenceError as exc:
                 if hs < 1e-9:
@@ -301,7 +300,6 @@ class GripperPlant:
                 todo[:0] = [(ts, hs / 2), (ts + hs / 2, hs / 2)]
                 continue
             self.stats["newton_iterations"] += iters
-            self.stats["max_error_estimate"] = max(self.stats["max_error_estimate"], err)
             self._commit(ts + hs, x)
 
     def _advance_rk4(self, t, h):

@@ -65,3 +65,8 @@ def test_a_scene_imports_only_what_it_uses(tmp_path):
     assert r.stdout.strip().splitlines()[-1] == "[]"
     summary = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert summary["snap"]["triggered"] is False
+
+
+def test_scene_reference_doc_is_current():
+    from cosim.scene import schema_markdown
+    assert (ROOT / "docs" / "scenes.md").read_text() == schema_markdown() + "\n"
