@@ -2,7 +2,9 @@
 
 Measures, in one run, the finger pushed through a snap by a constant force (the stepping path that the pneumatic plant
 uses: force_fn called every sub-step, checks on) and the bare ``space.step`` loop of the same chain, and prints both
-with their ratio. Target (issue 3): at most 0.3 s per simulated second at N = 16.
+with their ratio. Target (issue 3): at most 0.3 s per simulated second at N = 16 (the pneumatic ribbon). Also printed: the motor
+ribbon and the pneumatic ribbon with the dome's 11x rigidity (which the tape-roll grasp uses; stiffer, so a 3.3x
+smaller step; a grasp simulates two fingers, twice the cost).
 
     python benchmarks/pymunk_cost.py [--sim-time 0.2]
 """
@@ -10,6 +12,7 @@ with their ratio. Target (issue 3): at most 0.3 s per simulated second at N = 16
 import argparse
 import time
 
+from plant_models.grasp import RIBBON_PNEUMATIC_DOME
 from plant_models.pymunk_finger import ChainParams, PymunkFingers
 from plant_models.ribbon import RIBBON_MOTOR, RIBBON_PNEUMATIC
 
@@ -36,7 +39,7 @@ def main():
     ap.add_argument("--sim-time", type=float, default=0.2, help="simulated seconds per case")
     args = ap.parse_args()
     print(f"{'ribbon':10s} {'N':>3s} {'dt [s]':>9s} {'CPU s / sim s':>14s} {'bare pymunk':>12s} {'ratio':>6s}")
-    for name, ribbon in (("pneumatic", RIBBON_PNEUMATIC), ("motor", RIBBON_MOTOR)):
+    for name, ribbon in (("pneumatic", RIBBON_PNEUMATIC), ("motor", RIBBON_MOTOR), ("dome 11x", RIBBON_PNEUMATIC_DOME)):
         for N in (16, 32):
             dt, full, bare = cost(ribbon, N, args.sim_time)
             print(f"{name:10s} {N:3d} {dt:9.3g} {full:14.3f} {bare:12.3f} {full / bare:6.2f}")

@@ -61,7 +61,7 @@ def test_step_snap_time_matches_reference():
     res, sol = ref.simulate(0.05, lambda t, w, wd: (F, 0.0, 0.0), rtol=1e-7, atol=1e-9, stop_below=-0.5 * w0,
                             t_eval=np.arange(0.0, 0.05, 2e-5))
     t_ref = [crossing(res.t, res.w, 0.0), sol.t_events[0][0]]
-    # At the default step (0.5 / omega_max) pymunk lags the reference by 1.1 % here, at 0.25 / omega_max by 0.5 %
+    # At the default step (0.5 / omega_max) pymunk lags the reference by 1.1 % here, at 0.25 / omega_max by 0.8 %
     # (measured; the error shrinks with the step): the 1 % check runs at the finer step.
     fine = ChainParams(N=16, gravity=0.0, step_safety=0.25)
     t, w = record(PymunkFingers(RIBBON_PNEUMATIC, fine), 0.05, lambda w, wd: F, stop_below=-0.5 * w0)
