@@ -67,6 +67,12 @@ class BenchParams:
     """Longest wait from RELEASE to OPEN, s (assumed as for the grasp)."""
     telemetry_timeout: float = 0.5
     """No valid telemetry frame for this long is an interface error, s (50 telemetry cycles)."""
+    reset_faults: tuple = ("COMMAND_TIMEOUT",)
+    """Latched faults that a command clears with RESET_FAULT before it starts ("*": any). COMMAND_TIMEOUT is what
+    the firmware latches when the previous session's heartbeats stopped, so it is expected at every session start
+    on hardware; other faults need a person's look (``--reset-fault``)."""
+    reset_timeout: float = 1.0
+    """Longest wait for RESET_FAULT to vent and leave FAULT, s (twice the firmware's 0.5 s vent_timeout)."""
     min_cycle_rate: float = 0.01
     """Lowest ``cycle`` rate, Hz (one cycle per 100 s)."""
     max_cycle_rate: float = 5.0
@@ -356,7 +362,7 @@ class BenchController:
         """
         check_cycle_request(cycles, rate, self.params)
         half = 0.5 / rate
-        self.status(timeout=self.params.telemetry_timeout)
+        self._prepare()
         start = self.clock.now()
         done = []
         for k in range(cycles):
@@ -371,6 +377,17 @@ class BenchController:
             self._emit(f"cycle {k + 1}/{cycles} done")
         self._idle_until(start + cycles * 2 * half)
         return CommandResult("cycle", tuple(done))
+
+    def reset_fault(self, timeout=None):
+        """Send RESET_FAULT and wait until the firmware has vented and left FAULT (for HOLDING or OPEN)."""
+        start = self.clock.now()
+        limit = timeout or self.params.reset_timeout
+        self._emit(f"send RESET_FAULT (latched {self._state.fault})")
+        self.send_request("RESET_FAULT")
+        if not self.wait_for(lambda s: s.state != "FAULT", limit):
+            raise BenchCommandError(f"RESET_FAULT: still FAULT {self._state.fault} after {limit:g} s")
+        self._emit(f"RESET_FAULT -> {self._state.state} in {1e3 * (self.clock.now() - start):.1f} ms")
+        return Transition("RESET_FAULT", start, self._state.state, self.clock.now(), 0)
 
     def close(self):
         """Finish the session log (the bus is the caller's to shut down). Safe to call twice."""
@@ -420,7 +437,7 @@ class BenchController:
             raise ConfigError(f"mode: {self.params.mode!r} is not one of {', '.join(str(m) for m in modes)}")
 
     def _transitions(self, steps):
-        self.status(timeout=self.params.telemetry_timeout)
+        self._prepare()
         return tuple(self._transition(request, target, limit) for request, target, limit in steps)
 
     def _transition(self, request, target, timeout):
@@ -469,11 +486,20 @@ class BenchController:
         self._emit(f"{request} -> {target} in {1e3 * (self.clock.now() - start):.1f} ms")
         return Transition(request, start, target, self.clock.now(), repeats)
 
+    def _prepare(self):
+        """Drop what is queued, wait for fresh telemetry; clear a fault the session may clear (BenchParams.reset_faults)."""
+        self.service()
+        self.status(timeout=self.params.telemetry_timeout)
+        state = self._state
+        if state.state == "FAULT" and (state.fault in self.params.reset_faults or "*" in self.params.reset_faults):
+            self.reset_fault()
+
     def _raise_if_fault(self, request):
         state = self._state
         if state.state == "FAULT":
             raise BenchCommandError(f"{request}: firmware in FAULT {state.fault} "
-                                    f"(closing {state.closing_pressure / 1e3:.1f} kPa); send RESET_FAULT first")
+                                    f"(closing {state.closing_pressure / 1e3:.1f} kPa); find the cause, then "
+                                    f"clear it with --reset-fault")
 
     def _idle_until(self, t):
         self.wait_for(lambda s: False, max(0.0, t - self.clock.now()))

@@ -16,6 +16,10 @@ from cosim.errors import BenchError, ConfigError
 
 SIM_INTERFACE = "hcmsim"
 
+SIM_PLANT_STEP = 1e-3
+"""Plant integrator step behind ``--interface hcmsim``, s: one implicit (L-stable SDIRK2) step per firmware period.
+docs/bench.md gives the comparison with the plant's default 0.1 ms (same transition times and valve energy)."""
+
 STATUS_WAIT_S = 1.0
 """How long ``status`` waits for a telemetry frame, s."""
 
@@ -62,6 +66,9 @@ def _add_bus_options(parser):
                      help="CAN log file name (default can.asc); its suffix picks python-can's writer: "
                           ".asc .blf .log .trc .csv")
     run.add_argument("--no-log", action="store_true", help="write no log files")
+    run.add_argument("--reset-fault", action="store_true",
+                     help="clear any latched firmware fault (RESET_FAULT) before the command; COMMAND_TIMEOUT "
+                          "from an earlier session is always cleared")
     run.add_argument("--timeout", type=float, metavar="S", help="seconds to wait for a state to be reached")
     run.add_argument("--target-pressure", dest="target_pressure_kPa", type=float, metavar="KPA",
                      help=f"closing-chamber target sent with GRASP, kPa gauge "
@@ -76,6 +83,8 @@ def main(args):
     if args.bench_command == "cycle":
         bench.check_cycle_request(args.cycles, args.rate, params)
     config = can_config.resolve(args.interface, args.channel, args.bitrate, args.can_config, args.can_context)
+    if config["interface"] == SIM_INTERFACE and config.get("channel") is None:
+        config["channel"] = "rig0"
     log = None if args.no_log else bench.SessionLog(_log_dir(args), args.can_log or "can.asc")
     view = TelemetryView(sys.stdout)
     with _session(config) as (bus, clock):
@@ -121,6 +130,8 @@ def _params(args):
     if args.timeout is not None:
         if not args.timeout > 0:
             raise ConfigError(f"--timeout: {args.timeout!r} s is not a positive number of seconds")
+    if args.reset_fault:
+        changes["reset_faults"] = ("*",)
     if args.target_pressure_kPa is not None:
         changes["target_pressure"] = args.target_pressure_kPa * 1e3
     return params.replace(**changes) if changes else params
@@ -147,10 +158,16 @@ class _session:
         if self.config["interface"] == SIM_INTERFACE:
             from cosim.rig import SimulatedRig  # imported only here: a hardware session never loads the plant
 
-            self.rig = SimulatedRig(channel=self.config.get("channel") or "rig0", bitrate=self.config["bitrate"])
+            self.rig = SimulatedRig(channel=self.config["channel"], bitrate=self.config["bitrate"],
+                                    plant_step=SIM_PLANT_STEP)
             extra["network"] = self.rig.network
             clock = self.rig
-        self.bus = can_config.open_bus(self.config, **extra)
+        try:
+            self.bus = can_config.open_bus(self.config, **extra)
+        except BaseException:
+            if self.rig is not None:
+                self.rig.close()
+            raise
         return self.bus, clock
 
     def __exit__(self, *exc):

@@ -121,6 +121,7 @@ class Script:
     drop_commands: int = 0       # the first N commands are lost
     ignore_commands: bool = False
     fault_on_grasp: str = ""     # go to FAULT with this code instead of inflating
+    start_fault: str = ""        # start in FAULT with this code (e.g. left by an earlier session)
     corrupt_every: int = 0       # every k-th telemetry frame goes out with a broken CRC
     replay_every: int = 0        # every k-th telemetry frame is followed by a copy of itself
 
@@ -132,6 +133,8 @@ class ScriptedFirmware:
         self.bus, self.script = bus, script
         self.tick = 0
         self.state, self.fault, self.timer = "OPEN", "NONE", 0
+        if script.start_fault:
+            self.state, self.fault = "FAULT", script.start_fault
         self.refused, self.refused_count = 0, 0
         self.rx = {"HCM_Command": None, "HCM_Heartbeat": None}
         self.rejected_counter = 0
@@ -186,6 +189,8 @@ class ScriptedFirmware:
                 self.state, self.timer = "INFLATING", self.script.inflate_ticks
         elif request == "RELEASE" and self.state in ("INFLATING", "SNAPPED", "HOLDING"):
             self.state, self.timer = "RELEASING", self.script.release_ticks
+        elif request == "RESET_FAULT" and self.state == "FAULT":
+            self.state, self.fault = "OPEN", "NONE"
 
     def _advance_state(self):
         if self.state not in ("INFLATING", "SNAPPED", "RELEASING"):
@@ -242,11 +247,12 @@ class SteppedClock:
 
 @pytest.fixture
 def rig(tmp_path):
-    """(controller factory, firmware) over a fresh virtual channel; buses shut down afterwards."""
-    channel = f"bench-{uuid.uuid4()}"
+    """(controller factory, firmware), each pair on a fresh virtual channel; buses shut down afterwards."""
     buses = []
 
-    def make(script=Script(), params=bench.BenchParams(), log=False):
+    def make(script=None, params=bench.BenchParams(), log=False):
+        channel = f"bench-{uuid.uuid4()}"
+        script = script or Script()
         bench_bus = can.Bus(interface="virtual", channel=channel)
         firmware = ScriptedFirmware(can.Bus(interface="virtual", channel=channel), script)
         buses.extend([bench_bus, firmware.bus])
@@ -316,6 +322,25 @@ def test_fault_is_reported_with_its_code(rig):
     controller, _ = rig(script=Script(fault_on_grasp="INFLATE_TIMEOUT"))
     with pytest.raises(bench.BenchCommandError, match="FAULT INFLATE_TIMEOUT"):
         controller.grasp()
+
+
+def test_a_stale_command_timeout_is_cleared_first(rig):
+    # the firmware latches COMMAND_TIMEOUT whenever a session's heartbeats stop: the next session clears it
+    controller, firmware = rig(script=Script(start_fault="COMMAND_TIMEOUT"))
+    controller.grasp()
+    assert [r for _, r in firmware.commands] == ["RESET_FAULT", "GRASP"]
+    assert firmware.state == "HOLDING"
+
+
+def test_other_faults_need_the_reset_flag(rig):
+    controller, firmware = rig(script=Script(start_fault="OVERPRESSURE"))
+    with pytest.raises(bench.BenchCommandError, match="GRASP: firmware in FAULT OVERPRESSURE.*--reset-fault"):
+        controller.grasp()
+    assert firmware.commands == []
+    controller, firmware = rig(script=Script(start_fault="OVERPRESSURE"),
+                               params=bench.BenchParams(reset_faults=("*",)))
+    controller.grasp()
+    assert [r for _, r in firmware.commands] == ["RESET_FAULT", "GRASP"]
 
 
 def test_corrupt_and_replayed_telemetry_is_dropped_and_counted(rig):
@@ -416,6 +441,62 @@ def test_against_a_free_running_firmware_thread():
         firmware.bus.shutdown()
 
 
+# --- against the simulated rig: the real firmware over the simulated HAL, the plant, the simulated bus ------------
+
+@pytest.fixture
+def sim_rig():
+    from cosim.rig import SimulatedRig
+    from controller.cli_bench import SIM_PLANT_STEP
+
+    # the plant's 1 ms step (as behind `hcm bench --interface hcmsim`) keeps this test at a few seconds; the
+    # checks below are the plant's states and its energy bookkeeping, which do not depend on that step
+    sim = SimulatedRig(plant_step=SIM_PLANT_STEP)
+    bus = can.Bus(interface="hcmsim", channel="rig0", network=sim.network)
+    yield sim, bus
+    bus.shutdown()
+    sim.close()
+
+
+def test_grasp_hold_release_on_the_simulated_rig(sim_rig):
+    sim, bus = sim_rig
+    controller = bench.BenchController(bus, clock=sim)
+    assert sim.plant.output("finger_open") and not sim.plant.output("finger_closed")
+    controller.grasp()
+    assert controller.snapshot().state == "HOLDING" and sim.firmware.state_name() == "HOLDING"
+    assert sim.plant.output("finger_closed")
+    spent = sim.plant.output("valve_energy")
+    air = sim.plant.output("air_mass_used")
+    assert spent > 0.0  # the grasp itself costs coil energy
+    controller.wait_for(lambda s: s.state != "HOLDING", 0.2)  # hold for 0.2 s of simulated time
+    snap = controller.snapshot()
+    assert snap.state == "HOLDING" and snap.valves == (0, 0, 0, 0)
+    assert sim.hal.valves == [0.0, 0.0, 0.0, 0.0]
+    # bistable: holding costs nothing. Coil energy is a sum of zero terms (exact); the air drawn is a state of the
+    # implicit integrator, which with the inlets shut moves only by round-off (relative 1e-12 allowed; a leak of
+    # 1e-3 of the grasp's mean inlet flow over the 0.2 s hold would move it by about 2e-3 relative)
+    assert sim.plant.output("valve_energy") == spent
+    assert sim.plant.output("air_mass_used") == pytest.approx(air, rel=1e-12)
+    assert sim.plant.output("finger_closed")
+    controller.release()
+    assert controller.snapshot().state == "OPEN" and sim.plant.output("finger_open")
+    assert not sim.plant.output("finger_closed")
+    assert sim.plant.output("valve_energy") > spent
+    snap = controller.snapshot()
+    assert snap.fw_rejected_corrupt == snap.fw_rejected_counter == snap.rx_rejected_crc == 0
+
+
+def test_rig_watchdog_fires_when_the_bench_goes_quiet(sim_rig):
+    sim, bus = sim_rig
+    controller = bench.BenchController(bus, clock=sim)
+    controller.status()
+    quiet_from = sim.time
+    sim.advance_to(quiet_from + 2 * sim.config.watchdog_timeout)  # no heartbeats
+    assert (sim.firmware.state_name(), sim.firmware.fault_name()) == ("FAULT", "COMMAND_TIMEOUT")
+    assert sim.hal.valves == [0.0, 0.0, 0.0, 0.0]
+    controller.grasp()  # the next command clears the stale timeout first
+    assert sim.plant.output("finger_closed")
+
+
 # --- configuration layers -----------------------------------------------------------------------------------------
 
 @pytest.fixture
@@ -490,6 +571,20 @@ def test_cli_interface_that_cannot_open_is_one_line(tmp_path):
     assert len(lines) == 1 and "Traceback" not in done.stderr, done.stderr
     assert lines[0].startswith("error: cannot open CAN interface 'socketcan' channel 'vcan0'")
     assert elapsed < 30  # "within seconds": bounded loosely, the process start dominates on a loaded machine
+
+
+def test_cli_grasp_on_the_simulated_rig_writes_its_log(tmp_path):
+    done = run_cli("bench", "--interface", "hcmsim", "--log-dir", "session", "grasp", tmp_path=tmp_path)
+    assert done.returncode == 0, done.stderr
+    out = done.stdout.splitlines()
+    assert out[0] == "bench: hcmsim channel 'rig0' at 500 kbit/s (simulated rig, simulated time)"
+    assert any(line.startswith("grasp: HOLDING after") for line in out)
+    assert any("state=INFLATING" in line for line in out) and "\x1b" not in done.stdout  # plain lines, no tty
+    frames = list(can.LogReader(str(tmp_path / "session" / "can.asc")))
+    assert {f.arbitration_id for f in frames} == {0x100, 0x110, 0x200, 0x210}
+    import json
+    session = json.loads((tmp_path / "session" / "session.json").read_text())
+    assert session["final"]["state"] == "HOLDING" and session["result"]["command"] == "grasp"
 
 
 def test_cli_cycle_out_of_range_is_refused_before_opening(tmp_path):
