@@ -1,7 +1,7 @@
 """The pythonfmu slave that exports :class:`plant_models.gripper.GripperPlant` as an FMI 2.0 co-simulation FMU.
 
 A thin adapter: FMI variables are the plant's ports under the same names, parameters map onto ``GripperParams``
-fields (table ``PARAMETERS``), ``do_step`` is ``GripperPlant.do_step`` and the FMU state is the plant's whole state
+fields (every leaf of the parameter tree, units in ``FIELDS``), ``do_step`` is ``GripperPlant.do_step`` and the FMU state is the plant's whole state
 (``GripperPlant.get_state`` / ``set_state``: continuous state, valve delay lines, time, counters), because
 pythonfmu's built-in state only covers variables that have setters.
 
@@ -20,7 +20,7 @@ import os
 import sys
 from dataclasses import replace
 
-from pythonfmu import Boolean, Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Real
+from pythonfmu import Boolean, Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Status
 
 OPTIONS_FILE = "gripper_fmu.json"
@@ -28,29 +28,72 @@ OPTIONS_FILE = "gripper_fmu.json"
 REQUIREMENTS = ("numpy>=1.26,<3", "scipy>=1.11,<2")
 FINGER_REQUIREMENTS = {"rom": (), "pymunk": ("pymunk>=6.6,<8",)}
 
-# FMU parameter: (unit, description, path into (GripperParams, Numerics), low, high, low_open)
-# supply_pressure is gauge in the FMU and absolute in the plant (docs/architecture.md conventions).
-PARAMETERS = {
-    "supply_pressure": ("Pa", "supply pressure, gauge", ("env", "supply_pressure"), 0.0, 1.0e6, False),
-    "chamber_dead_volume": ("m3", "closing chamber dead volume", ("close_chamber", "dead_volume"), 0.0, 1e-3, True),
-    "release_chamber_dead_volume": ("m3", "release chamber dead volume", ("release_chamber", "dead_volume"),
-                                    0.0, 1e-3, True),
-    "inlet_sonic_conductance": ("m3/(s.Pa)", "closing inlet valve sonic conductance C (ISO 6358)",
-                                ("inlet", "sonic_conductance"), 0.0, 1e-6, True),
-    "inlet_critical_ratio": ("1", "closing inlet valve critical pressure ratio b (ISO 6358)",
-                             ("inlet", "critical_ratio"), 0.0, 1.0, True),
-    "exhaust_sonic_conductance": ("m3/(s.Pa)", "closing exhaust valve sonic conductance C",
-                                  ("exhaust", "sonic_conductance"), 0.0, 1e-6, True),
-    "exhaust_critical_ratio": ("1", "closing exhaust valve critical pressure ratio b",
-                               ("exhaust", "critical_ratio"), 0.0, 1.0, True),
-    "release_inlet_sonic_conductance": ("m3/(s.Pa)", "release inlet valve sonic conductance C",
-                                        ("release_inlet", "sonic_conductance"), 0.0, 1e-6, True),
-    "release_exhaust_sonic_conductance": ("m3/(s.Pa)", "release exhaust valve sonic conductance C",
-                                          ("release_exhaust", "sonic_conductance"), 0.0, 1e-6, True),
-    "payload_mass": ("kg", "mass of the payload between the fingers", ("finger", "payload_mass"), 0.0, 10.0, False),
-    "payload_diameter": ("m", "diameter of the payload (0: none)", ("finger", "payload_diameter"), 0.0, 0.1, False),
-    "internal_step": ("s", "the plant's internal integration step", ("numerics", "step"), 0.0, 1e-2, True),
+# Every leaf field of GripperParams and Numerics is an FMU parameter. Field name -> (unit, description, low, high,
+# low excluded) for numbers, (None, description, choices) for strings. Units SI; "1" dimensionless.
+FIELDS = {
+    # valves (plant_models/valve.py)
+    "sonic_conductance": ("m3/(s.Pa)", "sonic conductance C (ISO 6358)", 0.0, 1e-6, True),
+    "critical_ratio": ("1", "critical pressure ratio b (ISO 6358)", 0.0, 0.999, True),
+    "laminar_ratio": ("1", "pressure ratio above which the flow is laminar", 0.9, 0.9999, False),
+    "time_constant": ("s", "opening lag time constant", 0.0, 1.0, False),
+    "dead_time": ("s", "dead time from command to coil", 0.0, 1.0, False),
+    "coil_power": ("W", "coil power while energised", 0.0, 100.0, False),
+    "drive": (None, "drive mode", ("onoff", "proportional", "pwm")),
+    "pwm_frequency": ("Hz", "PWM carrier frequency", 1.0, 1e5, False),
+    # chambers (plant_models/chamber.py)
+    "dead_volume": ("m3", "dead volume", 0.0, 1e-2, True),
+    "wall_compliance": ("m3/Pa", "wall compliance, volume growth per gauge pressure", 0.0, 1e-7, False),
+    "polytropic_exponent": ("1", "polytropic exponent (1 isothermal .. 1.4 adiabatic)", 1.0, 1.4, False),
+    "leak_conductance": ("m3/(s.Pa)", "leak orifice sonic conductance (0: tight)", 0.0, 1e-6, False),
+    "leak_critical_ratio": ("1", "leak orifice critical pressure ratio", 0.0, 0.999, True),
+    "unit_area": ("m2", "bending unit effective area", 0.0, 1e-2, True),
+    "unit_stiffness": ("N/m", "bending unit tip stiffness", 0.0, 1e6, True),
+    "units": ("1", "bending units fed by the chamber", 0, 2, False),
+    # supply and atmosphere (plant_models/chamber.py Environment); the supply is gauge in the FMU
+    "supply_pressure": ("Pa", "supply pressure, gauge", 0.0, 2e6, False),
+    "supply_temperature": ("K", "supply air temperature", 200.0, 400.0, False),
+    "atmosphere_pressure": ("Pa", "atmosphere pressure, absolute", 5e4, 1.2e5, False),
+    "atmosphere_temperature": ("K", "atmosphere temperature", 200.0, 400.0, False),
+    # ribbon (plant_models/ribbon.py)
+    "E": ("Pa", "Young's modulus", 0.0, 1e12, True),
+    "rho": ("kg/m3", "density", 0.0, 1e5, True),
+    "h": ("m", "width", 0.0, 1.0, True),
+    "t": ("m", "thickness", 0.0, 0.1, True),
+    "l": ("m", "effective half length", 0.0, 10.0, True),
+    "D": ("m", "prestressing distance (end shortening)", 0.0, 10.0, True),
+    "tilt": ("rad", "inward tilt of the finger", -0.8, 0.8, False),
+    "L_f": ("m", "installation gap between the fingers", 0.0, 10.0, False),
+    "rigidity_factor": ("1", "multiplier on the flat ribbon's bending rigidity", 0.0, 100.0, True),
+    "ends": (None, "end conditions", ("clamped", "pinned")),
+    # finger pair (plant_models/finger_rom.py)
+    "loss_factor": ("1", "material loss factor tan(delta)", 0.0, 1.0, False),
+    "load_offset": ("1", "push point offset from the middle, fraction of 2 l", 0.0, 0.2, False),
+    "pad_stiffness": ("N/m", "silicone pad contact stiffness", 0.0, 1e8, True),
+    "pad_damping": ("N.s/m", "silicone pad contact damping", 0.0, 1e4, False),
+    "payload_diameter": ("m", "diameter of the payload between the fingers (0: none)", 0.0, 1.0, False),
+    "payload_mass": ("kg", "mass of the payload between the fingers", 0.0, 100.0, False),
+    "friction": ("1", "pad-payload friction coefficient", 0.0, 10.0, False),
+    "air_density": ("kg/m3", "air density for the ribbon's drag", 0.0, 100.0, False),
+    "drag_coefficient": ("1", "drag coefficient of the ribbon", 0.0, 10.0, False),
+    "state_band": ("1", "open/closed band, fraction of the open-to-closed gap stroke", 0.0, 0.5, True),
+    # the plant's integrator (plant_models/gripper.py Numerics)
+    "method": (None, "integration method", ("sdirk2", "rk4", "scipy")),
+    "step": ("s", "internal integration step", 0.0, 0.1, True),
+    "on_unstable": (None, "explicit step beyond its stability limit", ("refuse", "substep")),
+    "rtol": ("1", "Newton relative tolerance", 0.0, 0.1, True),
+    "scipy_rtol": ("1", "relative tolerance of the scipy reference path", 0.0, 0.1, True),
 }
+# Dataclass path prefix -> FMU name prefix and the description's owner; overrides for the issue's names.
+PREFIXES = {
+    "": ("", ""), "env": ("", ""), "close_chamber": ("chamber_", "closing chamber "),
+    "release_chamber": ("release_chamber_", "release chamber "), "inlet": ("inlet_", "closing chamber inlet valve "),
+    "exhaust": ("exhaust_", "closing chamber exhaust valve "),
+    "release_inlet": ("release_inlet_", "release chamber inlet valve "),
+    "release_exhaust": ("release_exhaust_", "release chamber exhaust valve "),
+    "finger": ("finger_", "finger pair: "), "finger.ribbon": ("ribbon_", "ribbon: "), "numerics": ("integrator_", "plant "),
+}
+NAME_OVERRIDES = {"finger.payload_mass": "payload_mass", "finger.payload_diameter": "payload_diameter",
+                  "numerics.step": "internal_step"}
 
 INPUT_DESCRIPTIONS = {
     "inlet_valve_cmd": "closing chamber inlet valve command, 0 closed .. 1 open",
@@ -67,11 +110,14 @@ def check_finger(finger):
         raise ValueError(f"finger = {finger!r}: GripperPlant offers only the reduced-order finger ('rom') so far")
 
 
-def _get(roots, path):
-    obj = roots[path[0]]
-    for key in path[1:]:
-        obj = getattr(obj, key)
-    return obj
+def _leaves(obj, path=()):
+    """(path, value) of every non-dataclass field under the dataclass ``obj``."""
+    for name in obj.__dataclass_fields__:
+        value = getattr(obj, name)
+        if hasattr(value, "__dataclass_fields__"):
+            yield from _leaves(value, path + (name,))
+        else:
+            yield path + (name,), value
 
 
 def _set(obj, path, value):
@@ -81,29 +127,50 @@ def _set(obj, path, value):
     return replace(obj, **{path[0]: _set(getattr(obj, path[0]), path[1:], value)})
 
 
+def parameter_table(params, numerics):
+    """{FMU name: (path, kind, unit, description, value, limits)} for every leaf of ``params`` and ``numerics``.
+
+    ``path`` starts with "numerics" for Numerics fields; ``value`` is SI with the supply pressure gauge; ``limits``
+    is (low, high, low excluded) for numbers, the tuple of choices for strings. A field missing from ``FIELDS`` is
+    not exposed (and :func:`fmu_parameters` then refuses a plant that changes it).
+    """
+    table = {}
+    leaves = [(p, v) for p, v in _leaves(params)] + [(("numerics",) + p, v) for p, v in _leaves(numerics)]
+    for path, value in leaves:
+        info = FIELDS.get(path[-1])
+        if info is None or not isinstance(value, (bool, int, float, str)):
+            continue
+        prefix, owner = PREFIXES[".".join(path[:-1])]
+        name = NAME_OVERRIDES.get(".".join(path), prefix + path[-1])
+        kind = {str: "String", bool: "Boolean", int: "Integer"}.get(type(value), "Real")
+        if path == ("env", "supply_pressure"):
+            value = value - params.env.atmosphere_pressure
+        limits = info[2] if kind == "String" else info[2:]
+        table[name] = (list(path), kind, info[0], owner + info[1], value, limits)
+    return table
+
+
 def fmu_parameters(params, numerics):
     """The FMU parameter values (SI, supply gauge) that reproduce ``params`` and ``numerics``.
 
-    Raises ValueError naming the fields that differ from the defaults but are not FMU parameters, since an FMU built
-    from them would silently run another plant.
+    Raises ValueError naming the fields that cannot be expressed as FMU parameters, since an FMU given the rest would
+    silently run another plant.
     """
-    roots = {"numerics": numerics, **{f: getattr(params, f) for f in params.__dataclass_fields__}}
-    values = {name: float(_get(roots, p[2])) for name, p in PARAMETERS.items()}
-    values["supply_pressure"] -= params.env.atmosphere_pressure
-    rebuilt, rebuilt_numerics = apply_parameters(values, type(params)(), type(numerics)())
+    table = parameter_table(params, numerics)
+    values = {name: row[4] for name, row in table.items()}
+    rebuilt, rebuilt_numerics = apply_parameters(values, table, type(params)(), type(numerics)())
     differ = [f for f in params.__dataclass_fields__ if getattr(rebuilt, f) != getattr(params, f)]
     differ += ["numerics"] if rebuilt_numerics != numerics else []
     if differ:
-        raise ValueError(f"plant parameters in {', '.join(differ)} differ from the defaults in fields that are not "
-                         f"FMU parameters; the FMU exposes only {', '.join(PARAMETERS)}")
+        raise ValueError(f"plant parameters in {', '.join(differ)} cannot all be expressed as FMU parameters")
     return values
 
 
-def apply_parameters(values, params, numerics):
-    """(params, numerics) with the FMU parameter ``values`` (SI, supply gauge) written into them."""
+def apply_parameters(values, table, params, numerics):
+    """(params, numerics) with the FMU parameter ``values`` written in at the paths of ``table``."""
     for name, value in values.items():
-        path = PARAMETERS[name][2]
-        if name == "supply_pressure":
+        path = table[name][0]
+        if path == ["env", "supply_pressure"]:
             value = value + params.env.atmosphere_pressure
         if path[0] == "numerics":
             numerics = _set(numerics, path[1:], value)
@@ -118,7 +185,6 @@ def interface_spec(finger="rom"):
 
     check_finger(finger)
     params, numerics = GripperParams(), Numerics()
-    defaults = fmu_parameters(params, numerics)
     plant = GripperPlant(params, numerics)
     initial = plant.outputs()
     outputs = {name: ["Boolean" if isinstance(initial[name], bool) else "Real", unit, description,
@@ -128,7 +194,7 @@ def interface_spec(finger="rom"):
         "finger": finger,
         "requirements": list(REQUIREMENTS + FINGER_REQUIREMENTS[finger]),
         "inputs": {name: ["1", INPUT_DESCRIPTIONS.get(name, name)] for name in plant.INPUTS},
-        "parameters": {name: [p[0], p[1], defaults[name], p[3], p[4], p[5]] for name, p in PARAMETERS.items()},
+        "parameters": {name: list(row) for name, row in parameter_table(params, numerics).items()},
         "outputs": outputs,
     }
 
@@ -136,14 +202,15 @@ def interface_spec(finger="rom"):
 def variable_table(spec):
     """{name: {"unit", "description", "min", "max"}} for cosim.fmu_build's modelDescription patch."""
     table = {n: {"unit": u, "description": d, "min": 0.0, "max": 1.0} for n, (u, d) in spec["inputs"].items()}
-    for n, (u, d, _, lo, hi, _open) in spec["parameters"].items():
-        table[n] = {"unit": u, "description": d, "min": lo, "max": hi}
+    for n, (_path, kind, unit, description, _value, limits) in spec["parameters"].items():
+        table[n] = {"unit": unit if kind == "Real" else None, "description": description}
+        if kind in ("Real", "Integer"):
+            table[n].update(min=limits[0], max=limits[1])
     for n, (kind, u, d, _) in spec["outputs"].items():
         table[n] = {"unit": u if kind == "Real" else None, "description": d}
     return table
 
 
-# --- run time: the slave ------------------------------------------------------------------------------------------
 def _import_plant():
     from plant_models import gripper
 
@@ -165,10 +232,11 @@ class GripperPlant(Fmi2Slave):
         self.start_time = 0.0
         self.pending = {}
         self._failure = None
-        for name, (unit, description, default, *_limits) in self.spec["parameters"].items():
-            setattr(self, name, default)
-            self.register_variable(Real(name, causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
-                                        initial=Fmi2Initial.exact))
+        for name, (_path, kind, _unit, _description, value, _limits) in self.spec["parameters"].items():
+            setattr(self, name, value)
+            variable = {"Real": Real, "Integer": Integer, "String": String, "Boolean": Boolean}[kind]
+            self.register_variable(variable(name, causality=Fmi2Causality.parameter,
+                                            variability=Fmi2Variability.fixed, initial=Fmi2Initial.exact))
         for name in self.spec["inputs"]:
             self.pending[name] = 0.0
             self.register_variable(Real(name, causality=Fmi2Causality.input, variability=Fmi2Variability.continuous,
@@ -219,19 +287,31 @@ class GripperPlant(Fmi2Slave):
             raise RuntimeError(self._failure)
         values = {name: getattr(self, name) for name in self.spec["parameters"]}
         for name, value in values.items():
-            unit, _description, _default, lo, hi, lo_open = self.spec["parameters"][name]
-            if not ((lo < value if lo_open else lo <= value) and value <= hi):
-                self._fail(f"parameter {name} = {value!r} {unit} is not allowed: must be in "
-                           f"{'(' if lo_open else '['}{lo!r}, {hi!r}] {unit}")
-                raise ValueError(self._failure)
+            problem = self._check(name, value)
+            if problem:
+                self._fail(problem)
+                raise ValueError(problem)
         self.plant = self.make_plant(values)
         for name, value in self.pending.items():
             self.plant.set_input(name, value)
 
+    def _check(self, name, value):
+        """A one-line complaint about parameter ``name`` = ``value``, or None if it is allowed."""
+        _path, kind, unit, _description, _default, limits = self.spec["parameters"][name]
+        if kind == "String":
+            if value not in limits:
+                return f"parameter {name} = {value!r} is not allowed: one of {', '.join(limits)}"
+            return None
+        lo, hi, lo_open = limits
+        if not ((lo < value if lo_open else lo <= value) and value <= hi):
+            return (f"parameter {name} = {value!r} {unit} is not allowed: must be in "
+                    f"{'(' if lo_open else '['}{lo!r}, {hi!r}] {unit}")
+        return None
+
     def make_plant(self, values):
         """A GripperPlant from the FMU parameter values (SI; supply pressure gauge)."""
         g = self.gripper
-        params, numerics = apply_parameters(values, g.GripperParams(), g.Numerics())
+        params, numerics = apply_parameters(values, self.spec["parameters"], g.GripperParams(), g.Numerics())
         return g.GripperPlant(params, numerics, t0=self.start_time)
 
     def do_step(self, current_time, step_size):

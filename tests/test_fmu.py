@@ -181,7 +181,7 @@ def test_bad_parameter_reaches_the_importer_as_a_logged_error(fmu, caplog):
         d.fix(f"plant.{port}", 0.0)
     with caplog.at_level(logging.INFO, logger="cosim.fmu.plant"):
         with pytest.raises(InterfaceError, match=r"\[error/logStatusError\] parameter supply_pressure = -200000.0 Pa "
-                                                 r"is not allowed: must be in \[0.0, 1000000.0\] Pa"):
+                                                 r"is not allowed: must be in \[0.0, 2000000.0\] Pa"):
             Master(d, MasterSettings(step=H, stop_time=0.01)).run()
     assert any(r.levelno == logging.ERROR and "supply_pressure = -200000.0 Pa" in r.getMessage()
                for r in caplog.records if r.name == "cosim.fmu.plant")
@@ -275,25 +275,47 @@ def test_fmu_runs_in_a_fresh_environment_after_the_documented_install(fmu, direc
     np.testing.assert_allclose(second["gap"], gap, rtol=1e-9, atol=1e-9 * gap[0])
 
 
-def test_fmu_block_from_scene_parameters(fmu, direct):
-    # A plant built from GripperParams (as a scene builds it) becomes FMU parameters: a changed supply and dead
-    # volume reach the FMU and give the same run as the in-process plant with those params; a change the FMU cannot
-    # express is refused rather than silently dropped.
+def test_fmu_block_from_scene_parameters(fmu, monkeypatch):
+    # A plant built from GripperParams (as a scene builds it) becomes FMU parameters: the motor-version ribbon, a
+    # 120 kPa supply, a larger dead volume, a slower inlet valve and a PWM exhaust all reach the FMU and give the run
+    # of the in-process plant with those params. A field the FMU cannot express is refused, not silently dropped.
     from dataclasses import replace
 
+    import plant_models.fmu_slave as slave
     from cosim.fmu_build import plant_fmu_block
+    from plant_models.ribbon import RIBBON_MOTOR
 
     p = GripperParams()
     p = replace(p, env=replace(p.env, supply_pressure=p.env.atmosphere_pressure + 120e3),
-                close_chamber=replace(p.close_chamber, dead_volume=7e-6))
+                close_chamber=replace(p.close_chamber, dead_volume=7e-6),
+                inlet=replace(p.inlet, time_constant=3e-3), exhaust=replace(p.exhaust, drive="pwm"),
+                finger=replace(p.finger, ribbon=RIBBON_MOTOR))
+    assert p.finger.ribbon != GripperParams().finger.ribbon
     r_fmu = snap_in_master(plant_fmu_block(fmu, params=p))
     r_py = snap_in_master(PythonBlock("plant", GripperPlant(p)))
-    np.testing.assert_allclose(r_fmu["plant.chamber_pressure"], r_py["plant.chamber_pressure"], rtol=1e-9,
-                               atol=1e-9 * 150e3)
+    for name in ("plant.chamber_pressure", "plant.finger_gap"):
+        scale = np.max(np.abs(r_py[name]))
+        np.testing.assert_allclose(r_fmu[name], r_py[name], rtol=1e-9, atol=1e-9 * scale)
     assert r_fmu["plant.chamber_pressure"][-1] == pytest.approx(120e3, rel=0.02)   # the new supply, not 150 kPa
+    assert not np.allclose(r_fmu["plant.finger_gap"], snap_direct()[1])           # the motor ribbon, not the default
+    monkeypatch.delitem(slave.FIELDS, "unit_stiffness")
     stiff = replace(p, close_chamber=replace(p.close_chamber, unit_stiffness=5.0))
-    with pytest.raises(ConfigError, match=r"plant = 'fmu': .*close_chamber .*not FMU parameters"):
+    with pytest.raises(ConfigError, match=r"plant = 'fmu': plant parameters in close_chamber cannot all be "
+                                          r"expressed as FMU parameters"):
         plant_fmu_block(fmu, params=stiff)
+
+
+def test_every_plant_parameter_is_an_fmu_parameter(fmu):
+    from plant_models.fmu_slave import _leaves
+
+    md = read_model_description(str(fmu))
+    parameters = {v.name: v for v in md.modelVariables if v.causality == "parameter"}
+    leaves = list(_leaves(GripperParams())) + list(_leaves(Numerics()))
+    assert len(parameters) == len(leaves)
+    assert parameters["ribbon_t"].unit == "m" and float(parameters["ribbon_t"].start) == 0.381e-3
+    assert parameters["inlet_drive"].type == "String" and parameters["inlet_drive"].start == "onoff"
+    assert parameters["chamber_units"].type == "Integer"
+    assert float(parameters["internal_step"].start) == Numerics().step
 
 
 def test_hcm_fmu_build_command(tmp_path, capsys):
