@@ -426,12 +426,12 @@ class PymunkFingers:
     ``squeeze``: normal force of the fingers on the payload (N, mean per finger); ``payload_position`` (m, from the
     base); ``slip`` (m, drop relative to the base since ``mark_slip_reference()``); ``payload_held``.
     ``mirrored``: True when one finger is simulated against its mirror plane (no payload; a payload is always held
-    between two simulated fingers). ``step(h, force_fn)`` calls ``force_fn(w, w_dot)`` once per finger and sub-step
+    between two simulated fingers). ``solo``: one finger with nothing to touch (tests, the reference comparison). ``step(h, force_fn)`` calls ``force_fn(w, w_dot)`` once per finger and sub-step
     with that finger's own middle deflection.
     """
 
     def __init__(self, ribbon: RibbonParams = RIBBON_PNEUMATIC, chain: ChainParams = ChainParams(),
-                 payload=None, table=None, mirror=None, closed=False):
+                 payload=None, table=None, mirror=None, closed=False, solo=False):
         import pymunk
         self.ribbon, self.chain = ribbon, chain
         self.geom = geom = ChainGeometry(ribbon, chain)
@@ -445,9 +445,12 @@ class PymunkFingers:
                 f" the largest stable step is {self.dt_stable:.3g} s")
         self.dt = chain.dt if chain.dt is not None else self.dt_stable
         self.tau = geom.damping_time(theta_open, lam)
-        if mirror and payload is not None:
-            raise ConfigError("mirror = True with a payload: a payload is simulated between two fingers")
-        self.mirrored = payload is None if mirror is None else bool(mirror)
+        if (mirror or solo) and payload is not None:
+            raise ConfigError("mirror/solo = True with a payload: a payload is simulated between two fingers")
+        if closed and not solo:
+            raise ConfigError("closed = True needs solo = True: the free closed ribbon overlaps the other finger")
+        self.solo = bool(solo)
+        self.mirrored = False if solo else (payload is None if mirror is None else bool(mirror))
         theta0 = geom.open_state(-1.0)[0] if closed else theta_open
 
         space = pymunk.Space()
@@ -457,7 +460,7 @@ class PymunkFingers:
         self.space = space
         self.base = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
         space.add(self.base)
-        sides = (-1,) if self.mirrored else (-1, +1)
+        sides = (-1,) if self.mirrored or self.solo else (-1, +1)
         self.fingers = [_Finger(pymunk, space, self.base, geom, theta0, s, self.tau, k + 1)
                         for k, s in enumerate(sides)]
         self.pad_radius = self.fingers[0].radius
@@ -498,11 +501,11 @@ class PymunkFingers:
 
     @property
     def gap(self):
-        """Centre-line gap between the middles of the two ribbons, m (the mirror image for one finger)."""
-        if self.mirrored:
+        """Centre-line gap between the middles of the two ribbons, m (to the mirror image for one finger)."""
+        if len(self.fingers) == 1:
             f = self.fingers[0]
             b = f.mid_body.local_to_world(f.half)
-            return float(2.0 * abs(b[0] - self.base.position[0]))
+            return float(-2.0 * (b[0] - self.base.position[0]))
         p = [f.mid_body.local_to_world(f.half) for f in self.fingers]
         return float(math.hypot(p[1][0] - p[0][0], p[1][1] - p[0][1]))
 

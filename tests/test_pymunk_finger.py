@@ -41,7 +41,7 @@ def test_equilibrium_start_stays_put():
 
 @pytest.mark.parametrize("closed", [False, True])
 def test_both_states_survive_kicks(closed):
-    f = PymunkFingers(RIBBON_PNEUMATIC, ChainParams(N=16), closed=closed)
+    f = PymunkFingers(RIBBON_PNEUMATIC, ChainParams(N=16), closed=closed, solo=True)
     w_start = f.w
     Fs = ChainGeometry(RIBBON_PNEUMATIC, ChainParams(N=16)).snap_point()[0]
     sign = -1.0 if not closed else +1.0                      # push toward the other state
@@ -128,6 +128,31 @@ def test_state_round_trip_repeats_the_future():
     # through pymunk's API, so the redone step differs by the solver's tolerance (measured 1.5 um of 38 mm).
     assert f.w == pytest.approx(w1, abs=1e-5)
     assert f.energy() == pytest.approx(e1, rel=1e-3)
+
+
+def test_step_calls_force_fn_every_substep_for_each_finger():
+    from plant_models.payload import PayloadParams
+    f = PymunkFingers(RIBBON_PNEUMATIC, ChainParams(N=16), payload=PayloadParams())
+    calls = []
+    f.step(1e-3, lambda w, wd: calls.append((w, wd)) or -0.01)
+    n = int(np.ceil(1e-3 / f.stable_step() - 1e-9))
+    assert len(calls) == 2 * n                               # two fingers, n sub-steps of <= the stable step
+    assert calls[0][0] == pytest.approx(f.w_open, rel=1e-6)
+    assert f.time == pytest.approx(1e-3)
+
+
+def test_closed_start_needs_a_solo_finger():
+    with pytest.raises(ConfigError, match="solo"):
+        PymunkFingers(RIBBON_PNEUMATIC, ChainParams(N=16), closed=True)
+
+
+def test_modules_do_not_import_pymunk_until_a_finger_is_built():
+    import subprocess
+    import sys
+    code = ("import sys, plant_models, plant_models.ribbon, plant_models.pymunk_finger, plant_models.chain_reference,"
+            " plant_models.payload, plant_models.grasp; print('pymunk' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False"
 
 
 def test_pusher_force_is_one_sided():
