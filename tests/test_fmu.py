@@ -344,3 +344,25 @@ def test_input_out_of_range_is_logged_and_refused(fmu, caplog):
                 block.set_input("inlet_valve_cmd", 1.5)
     finally:
         block.terminate()
+
+
+def test_pneumatic_snap_scene_as_fmu_matches_the_direct_run():
+    # The issue's check on the scene itself: scenes/pneumatic_snap.toml run by `hcm run`'s code with plant = "direct"
+    # and with plant = "fmu" (the FMU built on the fly into the run's work dir) agree to 1e-9 relative in pressure and
+    # gap over the whole scene (fill, snap, vent, hold), and so do their summaries.
+    from dataclasses import replace
+    from pathlib import Path
+
+    from cosim.run import run_scene
+    from cosim.scene import load_scene
+
+    scene = load_scene(Path(__file__).parents[1] / "scenes" / "pneumatic_snap.toml")
+    scene = replace(scene, error_estimate=False)
+    direct_run = run_scene(replace(scene, plant="direct"), progress=False)
+    fmu_run = run_scene(replace(scene, plant="fmu"), progress=False)
+    np.testing.assert_array_equal(fmu_run.time, direct_run.time)
+    for name, scale in (("chamber_pressure", 150e3), ("finger_gap", direct_run.columns["finger_gap"][1][0])):
+        np.testing.assert_allclose(fmu_run.columns[name][1], direct_run.columns[name][1], rtol=1e-9,
+                                   atol=1e-9 * scale)
+    assert direct_run.summary["snap"]["triggered"]
+    assert fmu_run.summary["snap"] == direct_run.summary["snap"]
