@@ -23,6 +23,8 @@ from plant_models.valve import ValveActuator, ValveParams
 
 RK4_SAFETY = 0.8   # fraction of RK4's linearised stability limit that a step may use (the Jacobian changes within it)
 
+BOUND_SLACK = 5e-3  # pressure-hull slack in units of the pressure tolerance atol (10 Pa): 0.05 Pa, 5x Newton's
+
 STATE = ("p_close", "m_close", "p_release", "m_release", "q1", "q2", "v1", "v2", "m_supplied", "m_vented")
 P_C, M_C, P_R, M_R, Q1, Q2, V1, V2, M_SUP, M_VENT = range(len(STATE))
 
@@ -335,8 +337,9 @@ class GripperPlant:
         for ip, cp, sgn, rest in ((P_C, self.params.close_chamber, -1.0, self.model.w_close_rest),
                                   (P_R, self.params.release_chamber, 1.0, self.model.w_release_rest)):
             p0 = self.x[ip]
-            lo = min(env.supply_pressure, env.atmosphere_pressure, p0) * (1.0 - 1e-9)
-            hi = max(env.supply_pressure, env.atmosphere_pressure, p0) * (1.0 + 1e-9)
+            slack = BOUND_SLACK * self.model.atol[ip]     # what Newton's tolerance leaves undetermined
+            lo = min(env.supply_pressure, env.atmosphere_pressure, p0) - slack
+            hi = max(env.supply_pressure, env.atmosphere_pressure, p0) + slack
             pg = x[ip] - env.atmosphere_pressure
             contact = cp.units > 0 and cp.unit_area * pg / cp.unit_stiffness > sgn * (x[Q1] - rest)
             compressing = contact and sgn * x[V1] < 0.0

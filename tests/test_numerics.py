@@ -68,10 +68,11 @@ def test_tiny_dead_volume_at_one_millisecond_is_stable_on_the_implicit_path(unit
                0.25, 1e-3)
     p = np.array([x[P_C] for _, x in rows])
     assert np.all(np.isfinite(p))
-    assert p.min() >= P_ATM * (1 - 1e-9)
+    slack = 0.05    # Pa: the plant's BOUND_SLACK, 5x what its Newton tolerance leaves undetermined
+    assert p.min() >= P_ATM - slack
     # rigid: strictly below the supply; with bending units the ribbon bouncing off the other finger pushes back into
     # the closing units and compresses the air a little above the supply (physical, ~50 Pa here)
-    assert p.max() <= ps * (1 + 1e-9) if units == 0 else p.max() <= ps + 1e3
+    assert p.max() <= ps + slack if units == 0 else p.max() <= ps + 1e3
     assert p[140] == pytest.approx(ps, rel=1e-4) and p[-1] == pytest.approx(P_ATM, rel=1e-4)
 
 
