@@ -290,6 +290,27 @@ class WallClock:
         return bus.recv(timeout=max(0.0, until - self.now()))
 
 
+class NetworkClock:
+    """The clock of a simulated network that a co-simulation master drives (``network.time``, ``network.now()``).
+
+    Only non-blocking use (:class:`BenchScript`, ``BenchController.service``): under a master, time moves between
+    steps, never inside a wait, so a blocking wait is refused.
+    """
+
+    def __init__(self, network):
+        self.network = network
+
+    def now(self):
+        return self.network.time
+
+    def timestamp(self):
+        return self.network.now()
+
+    def recv(self, bus, until):
+        raise InterfaceError("a blocking bench command cannot wait on a master-driven network; use BenchScript "
+                             "(scheduled requests) or run against cosim.rig.SimulatedRig")
+
+
 def check_cycle_request(cycles, rate, params=BenchParams()):
     """Refuse a ``cycle N F`` outside what the bench allows (ConfigError naming the value and the range)."""
     if isinstance(cycles, bool) or not isinstance(cycles, int) or not 1 <= cycles <= MAX_CYCLES:
@@ -584,6 +605,41 @@ class BenchController:
             self.log.event(self._timestamp(), text)
         if self.observer is not None:
             self.observer(self._state, text)
+
+
+class BenchScript:
+    """A bench that sends requests at fixed times, stepped by a co-simulation master (a scene's bench block).
+
+    ``schedule`` is ``[(t, request), ...]`` with ``t`` in s on the master's clock and ``request`` a DBC choice
+    (GRASP, RELEASE, ABORT, RESET_FAULT). Each :meth:`do_step` sends the requests that are due, keeps the
+    heartbeat going and reads the telemetry, all without blocking (``controller.service()``); the states seen are
+    kept in ``states`` as ``(t, state)`` at each change.
+    """
+
+    def __init__(self, controller, schedule):
+        names = [str(c) for c in controller.codec.message(COMMAND).get_signal_by_name("Request").choices.values()]
+        for t, request in schedule:
+            if request not in names or request == "NONE":
+                raise ConfigError(f"bench schedule: request {request!r} at t = {t!r} s is not one of "
+                                  f"{', '.join(n for n in names if n != 'NONE')}")
+            if not (isinstance(t, (int, float)) and math.isfinite(t) and t >= 0.0):
+                raise ConfigError(f"bench schedule: time {t!r} s of {request} must be a finite number >= 0")
+        self.controller = controller
+        self.schedule = sorted(schedule, key=lambda item: item[0])
+        self._next = 0
+        self.states = []
+
+    def do_step(self, t, h):
+        """At master time ``t``: send what is due by ``t``, serve the bus; ``h`` (the step) is not needed."""
+        while self._next < len(self.schedule) and self.schedule[self._next][0] <= t + 1e-12:
+            request = self.schedule[self._next][1]
+            self.controller._emit(f"t={t:.3f}s send {request}")
+            self.controller.send_request(request)
+            self._next += 1
+        self.controller.service()
+        state = self.controller.snapshot().state
+        if not self.states or self.states[-1][1] != state:
+            self.states.append((t, state))
 
 
 class SessionLog:

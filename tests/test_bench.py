@@ -497,6 +497,32 @@ def test_rig_watchdog_fires_when_the_bench_goes_quiet(sim_rig):
     assert sim.plant.output("finger_closed")
 
 
+def test_bench_script_under_a_stepping_loop(sim_rig):
+    # as a scene's master does: step the rig (firmware, plant, bus) and the scripted bench in turn on one clock
+    sim, bus = sim_rig
+    controller = bench.BenchController(bus, clock=bench.NetworkClock(sim.network))
+    script = bench.BenchScript(controller, [(0.4, "RELEASE"), (0.1, "GRASP")])
+    while sim.time < 0.7:
+        script.do_step(sim.time, sim.dt)
+        sim.step()
+    states = [state for _, state in script.states]
+    assert states == ["UNKNOWN", "OPEN", "INFLATING", "SNAPPED", "HOLDING", "RELEASING", "OPEN"]
+    grasp_seen = next(t for t, state in script.states if state == "INFLATING")
+    assert 0.1 < grasp_seen <= 0.1 + 0.012  # command on the wire, next firmware step, next 10 ms telemetry frame
+    assert sim.plant.output("finger_open") and sim.firmware.fault_name() == "NONE"
+    with pytest.raises(InterfaceError, match="cannot wait on a master-driven network"):
+        controller.grasp()
+
+
+def test_bench_script_refuses_unknown_requests():
+    with can.Bus(interface="virtual", channel=f"bench-{uuid.uuid4()}") as bus:
+        controller = bench.BenchController(bus)
+        with pytest.raises(ConfigError, match="request 'GRAB' at t = 0.1 s is not one of GRASP, RELEASE"):
+            bench.BenchScript(controller, [(0.1, "GRAB")])
+        with pytest.raises(ConfigError, match="time -1 s of GRASP"):
+            bench.BenchScript(controller, [(-1, "GRASP")])
+
+
 # --- configuration layers -----------------------------------------------------------------------------------------
 
 @pytest.fixture
