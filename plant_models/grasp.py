@@ -95,3 +95,9 @@ def capacity(ribbon: RibbonParams, chain: ChainParams, payload: PayloadParams,
         else:
             m_high = m
     return m_low, trials
+
+
+def payload_summary(result: GraspResult, capacity_kg=None):
+    """The summary.json ``"payload"`` block: mass_g, held, slip_mm and capacity_g (None unless a capacity run)."""
+    return {"mass_g": result.mass_g, "held": result.held, "slip_mm": result.slip_mm,
+            "capacity_g": None if capacity_kg is None else capacity_kg * 1e3}

@@ -263,12 +263,6 @@ class ChainGeometry:
         return float(-F[i]), float(ws[i])
 
 
-def stable_step(geom: ChainGeometry):
-    """Largest stable pymunk step for the chain: step_safety / omega_max at the open state, s."""
-    th, lam = geom.open_state(+1.0)
-    return geom.chain.step_safety / geom.modes(th, lam)[-1]
-
-
 # ---- the pymunk fingers --------------------------------------------------------------------------------------------
 
 class _Finger:
@@ -295,7 +289,8 @@ class _Finger:
             if abs((i + 0.5) / geom.N - 0.5) < 0.5 * chain.pad_extent:
                 s = pymunk.Segment(b, (-0.5 * a, 0.0), (0.5 * a, 0.0), self.radius)
                 s.friction = chain.pad_friction
-                s.filter = pymunk.ShapeFilter(group=group, categories=FINGER_CATEGORY, mask=pymunk.ShapeFilter.ALL_MASKS() ^ TABLE_CATEGORY)
+                s.filter = pymunk.ShapeFilter(group=group, categories=FINGER_CATEGORY,
+                                              mask=pymunk.ShapeFilter.ALL_MASKS() ^ TABLE_CATEGORY)
                 self.shapes.append(s)
         space.add(*self.bodies, *self.shapes)
         joints = [pymunk.PivotJoint(base, self.bodies[0], tuple(self.p0), (-0.5 * a, 0.0)),
@@ -426,8 +421,9 @@ class PymunkFingers:
     ``squeeze``: normal force of the fingers on the payload (N, mean per finger); ``payload_position`` (m, from the
     base); ``slip`` (m, drop relative to the base since ``mark_slip_reference()``); ``payload_held``.
     ``mirrored``: True when one finger is simulated against its mirror plane (no payload; a payload is always held
-    between two simulated fingers). ``solo``: one finger with nothing to touch (tests, the reference comparison). ``step(h, force_fn)`` calls ``force_fn(w, w_dot)`` once per finger and sub-step
-    with that finger's own middle deflection.
+    between two simulated fingers). ``solo``: one finger with nothing to touch (tests, the reference comparison).
+    ``step(h, force_fn)`` calls ``force_fn(w, w_dot)`` once per finger and sub-step with that finger's own middle
+    deflection.
     """
 
     def __init__(self, ribbon: RibbonParams = RIBBON_PNEUMATIC, chain: ChainParams = ChainParams(),
@@ -650,7 +646,7 @@ class PymunkFingers:
     def _lift_work(self):
         if self.payload is None:
             return 0.0
-        return self.payload.body.mass * self.chain.gravity * max(0.0, self.base.position[1]) + 0.0
+        return self.payload.body.mass * self.chain.gravity * max(0.0, self.base.position[1])
 
     # ---- state ---------------------------------------------------------------------------------------------------
     def _all_bodies(self):

@@ -69,3 +69,10 @@ def test_payload_held_output_follows_the_grasp():
     for _ in range(150):
         f.step(1e-3, lambda w, wd: F)
     assert f.payload_held and f.squeeze > 0.05                # pinched (and lifted off the table by the squeeze)
+
+
+def test_payload_summary_block_has_the_issue_keys():
+    from plant_models.grasp import GraspResult, payload_summary
+    r = GraspResult(44.0, True, 0.1, 0.2, 30.0, False)
+    assert payload_summary(r) == {"mass_g": 44.0, "held": True, "slip_mm": 0.1, "capacity_g": None}
+    assert payload_summary(r, 0.4)["capacity_g"] == pytest.approx(400.0)
