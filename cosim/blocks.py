@@ -197,7 +197,9 @@ class FmuBlock(Block):
         self.messages = collections.deque(maxlen=20)
         self._fmu = None
         self._unzipdir = None
-        self._by_type = {kind: [v for v in md.modelVariables if v.causality == "output" and v.type == kind]
+        group = {"Enumeration": "Integer"}       # enumerations are read with fmi2GetInteger
+        self._by_type = {kind: [v for v in md.modelVariables
+                                if v.causality == "output" and group.get(v.type, v.type) == kind]
                          for kind in ("Real", "Integer", "Boolean", "String")}
         self._out = {}
         self._stale = False
