@@ -305,3 +305,26 @@ def test_fmu_log_reaches_python_logging_and_the_error(oscillator_fmu, caplog):
             Master(d, MasterSettings(step=1e-3, stop_time=0.01)).run()
     errors = [rec for rec in caplog.records if rec.name == "cosim.fmu.osc" and rec.levelno == logging.ERROR]
     assert errors and "parameter mass = -1.0 is not allowed: must be > 0" in errors[0].getMessage()
+
+
+def test_adaptive_steps_still_hit_every_sample_instant(oscillator_fmu):
+    # Step doubling chooses its own steps, but a step never crosses a sample instant: the sampler (every 1 ms from
+    # 0.5 ms) is stepped at exactly its instants, and each of them is a recorded communication point.
+    class RollbackSampler(Sampler):
+        def get_state(self):
+            return self.x, self.held, len(self.calls)
+
+        def set_state(self, state):
+            self.x, self.held = state[:2]
+            del self.calls[state[2]:]          # a rolled-back call did not happen
+
+    d = feedback_diagram(oscillator_fmu)
+    sampler = RollbackSampler()
+    d.add(PythonBlock("sampler", sampler, sample_time=SampleTime(1e-3, 5e-4)))
+    d.connect("osc.position", "sampler.x")
+    adaptive = AdaptiveStep(outputs=("osc.position",), rtol=1e-6, atol=1e-10, min_step=1e-6)
+    r = Master(d, MasterSettings(step=4e-3, stop_time=0.02, record=("osc.position",), adaptive=adaptive)).run()
+    expected = 5e-4 + 1e-3 * np.arange(20)
+    np.testing.assert_allclose([t for t, _ in sampler.calls], expected, rtol=0, atol=1e-17)
+    assert all(np.any(np.abs(r.time - t) < 1e-15) for t in expected)
+    assert max(r.step_sizes) <= 1e-3 + 1e-15          # the 4 ms step is cut at every instant
