@@ -168,7 +168,10 @@ class Snapshot:
     """The latest telemetry the bench holds (SI units), plus its own frame counters."""
 
     time: float = float("nan")
-    """Receive time of the last telemetry frame, s (the bus's timestamp)."""
+    """When the bench took the last telemetry frame, s since the session started (on the session's clock)."""
+    rx_timestamp: float = float("nan")
+    """That frame's receive timestamp as the interface stamped it, s (Unix time on hcmsim and socketcan; some
+    vendor drivers count from boot)."""
     state: str = "UNKNOWN"
     fault: str = "NONE"
     closing_pressure: float = float("nan")
@@ -226,7 +229,7 @@ class Snapshot:
     def csv_row(self):
         """One row of ``telemetry.csv`` (kPa in the named columns)."""
         return {
-            "time_s": f"{self.time:.6f}", "state": self.state, "fault": self.fault,
+            "time_s": f"{self.time:.6f}", "rx_timestamp": f"{self.rx_timestamp:.6f}", "state": self.state, "fault": self.fault,
             "closing_pressure_kPa": f"{self.closing_pressure / 1e3:.2f}",
             "release_pressure_kPa": f"{self.release_pressure / 1e3:.2f}",
             "valve0": self.valves[0], "valve1": self.valves[1], "valve2": self.valves[2], "valve3": self.valves[3],
@@ -349,7 +352,8 @@ class BenchController:
         self._tx_counter = {COMMAND: 0, HEARTBEAT: 0}
         self._rx_counter = {TELEMETRY: CounterCheck(), STATUS: CounterCheck()}
         self.heartbeat_period = self.codec.message(HEARTBEAT).cycle_time / 1e3
-        self._next_heartbeat = self.clock.now()
+        self._t0 = self.clock.now()
+        self._next_heartbeat = self._t0
         self._last_telemetry_clock = None
         self._closed = False
         if self.log is not None:
@@ -586,7 +590,7 @@ class BenchController:
     def _with_telemetry(self, message, signals, timestamp, lost):
         choice = lambda name: str(message.get_signal_by_name(name).choices.get(signals[name], signals[name]))  # noqa
         return dataclasses.replace(
-            self._state, time=timestamp, state=choice("State"), fault=choice("FaultCode"),
+            self._state, time=self.clock.now() - self._t0, rx_timestamp=timestamp, state=choice("State"), fault=choice("FaultCode"),
             closing_pressure=float(signals["ClosingPressure"]), release_pressure=float(signals["ReleasePressure"]),
             valves=(signals["ClosingInletValve"], signals["ClosingExhaustValve"], signals["ReleaseInletValve"],
                     signals["ReleaseExhaustValve"]),

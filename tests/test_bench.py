@@ -6,6 +6,7 @@ deterministic 1 ms clock over python-can's ``virtual`` interface (which delivers
 times in these tests are exact multiples of the tick; one test runs the same against a free-running thread.
 """
 
+import collections
 import dataclasses
 import math
 import os
@@ -250,13 +251,13 @@ def rig(tmp_path):
     """(controller factory, firmware), each pair on a fresh virtual channel; buses shut down afterwards."""
     buses = []
 
-    def make(script=None, params=bench.BenchParams(), log=False):
+    def make(script=None, params=bench.BenchParams(), log=None):
         channel = f"bench-{uuid.uuid4()}"
         script = script or Script()
         bench_bus = can.Bus(interface="virtual", channel=channel)
         firmware = ScriptedFirmware(can.Bus(interface="virtual", channel=channel), script)
         buses.extend([bench_bus, firmware.bus])
-        session = bench.SessionLog(tmp_path / "log") if log else None
+        session = bench.SessionLog(tmp_path / "log", log) if log else None
         controller = bench.BenchController(bench_bus, params=params, clock=SteppedClock(firmware), log=session)
         return controller, firmware
 
@@ -387,19 +388,26 @@ def test_cycle_out_of_range_is_refused(cycles, rate, field):
         bench.check_cycle_request(cycles, rate)
 
 
-def test_session_log_reads_back_frame_for_frame(rig, tmp_path):
-    controller, firmware = rig(log=True)
+@pytest.mark.parametrize("can_name", ["can.asc", "can.log", "can.blf"])
+def test_session_log_reads_back_frame_for_frame(rig, tmp_path, can_name):
+    controller, firmware = rig(log=can_name)
     controller.grasp()
     snap = controller.snapshot()
     controller.close()
-    frames = list(can.LogReader(str(tmp_path / "log" / "can.asc")))
-    sent = [f for f in frames if not f.is_rx]
-    assert len(sent) == snap.commands_sent + snap.heartbeats_sent
+    frames = list(can.LogReader(str(tmp_path / "log" / can_name)))
+    if can_name != "can.log":  # candump's format has no direction
+        sent = [f for f in frames if not f.is_rx]
+        assert len(sent) == snap.commands_sent + snap.heartbeats_sent
+    by_id = collections.Counter(f.arbitration_id for f in frames)
+    assert (by_id[0x100], by_id[0x110]) == (snap.commands_sent, snap.heartbeats_sent)
     assert sum(1 for f in frames if f.arbitration_id == 0x200) == snap.telemetry_frames
     codec = bench.FrameCodec(DB)
     assert all(codec.decode(f.arbitration_id, f.data)[0] is not None for f in frames)
     rows = (tmp_path / "log" / "telemetry.csv").read_text().splitlines()
-    assert rows[0].split(",")[:4] == ["time_s", "state", "fault", "closing_pressure_kPa"]
+    assert rows[0].split(",")[:5] == ["time_s", "rx_timestamp", "state", "fault", "closing_pressure_kPa"]
+    times = [float(row.split(",")[0]) for row in rows[1:]]
+    # telemetry every 10 ms on the scripted firmware's clock, taken by the bench within the tick it arrives
+    assert all(abs(b - a - 0.010) < 1e-9 for a, b in zip(times, times[1:]))
     assert len(rows) - 1 == snap.telemetry_frames
     import json
     session = json.loads((tmp_path / "log" / "session.json").read_text())
