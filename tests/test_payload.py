@@ -76,3 +76,14 @@ def test_payload_summary_block_has_the_issue_keys():
     r = GraspResult(44.0, True, 0.1, 0.2, 30.0, False)
     assert payload_summary(r) == {"mass_g": 44.0, "held": True, "slip_mm": 0.1, "capacity_g": None}
     assert payload_summary(r, 0.4)["capacity_g"] == pytest.approx(400.0)
+
+
+def test_without_the_guide_the_planar_pair_throws_the_roll_sideways():
+    """Why PayloadParams.centred exists: squeezing in their negative-stiffness range, one finger wins (docs)."""
+    free = PayloadParams(centred=False)
+    f = PymunkFingers(RIBBON_PNEUMATIC_DOME, ChainParams(), payload=free, table=GraspProtocol().table)
+    F = -2.0 * f.geom.snap_point()[0]
+    for k in range(300):                                      # 0.15 s push, 0.05 s ramp down, 0.1 s settle
+        f.step(1e-3, lambda w, wd: F * min(1.0, max(0.0, (0.2 - f.time) / 0.05)))
+    assert abs(f.payload_position[0]) > 0.005                 # pushed > 5 mm off the centre line
+    assert not grasp_and_lift(RIBBON_PNEUMATIC_DOME, ChainParams(), free, SHORT).held
