@@ -20,7 +20,8 @@ import os
 import sys
 from dataclasses import replace
 
-from pythonfmu import Boolean, Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real, String
+from pythonfmu import (Boolean, DefaultExperiment, Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer,
+                       Real, String)
 from pythonfmu.enums import Fmi2Status
 
 OPTIONS_FILE = "gripper_fmu.json"
@@ -223,6 +224,8 @@ class GripperPlant(Fmi2Slave):
     author = "hcm-gripper-bench"
     description = ("Bistable pneumatic hair-clip gripper: closing and release chambers with ISO 6358 valves "
                    "driving a reduced-order buckled-ribbon finger pair (plant_models.gripper.GripperPlant)")
+    # what an importer runs by default: 0.5 s (a fill and a snap) at the scenes' 0.5 ms communication step
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=0.5, step_size=5e-4)
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
