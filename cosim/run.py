@@ -36,14 +36,16 @@ class RunResult:
 
 
 class Progress:
-    """A port-less block that advances a tqdm bar with simulated time (only built on a terminal)."""
+    """A port-less block that draws a one-line progress bar on stderr as simulated time advances (terminal only)."""
 
     INPUTS = OUTPUTS = ()
 
-    def __init__(self, duration, label):
-        from tqdm import tqdm
-        self.bar = tqdm(total=duration, desc=label, unit="sim s", bar_format="{l_bar}{bar}| {n:.3f}/{total:.3f} s "
-                        "[{elapsed}<{remaining}]", file=sys.stderr)
+    def __init__(self, duration, label, stream=None, interval=0.1):
+        import shutil
+        self.duration, self.label, self.interval = duration, label, interval
+        self.stream = stream or sys.stderr
+        self.width = max(10, shutil.get_terminal_size().columns - len(label) - 40)
+        self.start = self._last = time.perf_counter()
 
     def set_input(self, name, value):
         raise KeyError(name)
@@ -52,11 +54,22 @@ class Progress:
         raise KeyError(name)
 
     def do_step(self, t, h):
-        self.bar.n = t + h
-        self.bar.refresh()
+        now = time.perf_counter()
+        if now - self._last >= self.interval or t + h >= self.duration:
+            self._last = now
+            self._draw(t + h, now - self.start)
+
+    def _draw(self, t, elapsed):
+        frac = min(t / self.duration, 1.0)
+        filled = round(frac * self.width)
+        eta = elapsed * (1.0 - frac) / frac if frac > 0 else 0.0
+        self.stream.write(f"\r{self.label} |{'#' * filled}{'.' * (self.width - filled)}| "
+                          f"{t:.3f}/{self.duration:.3f} sim s, {elapsed:.1f} s, eta {eta:.1f} s")
+        self.stream.flush()
 
     def close(self):
-        self.bar.close()
+        self.stream.write("\n")
+        self.stream.flush()
 
 
 def build_plant_block(scene, numerics, workdir):
