@@ -294,7 +294,11 @@ class GripperPlant(Fmi2Slave):
             if problem:
                 self._fail(problem)
                 raise ValueError(problem)
-        self.plant = self.make_plant(values)
+        try:
+            self.plant = self.make_plant(values)
+        except Exception as exc:   # whatever the plant refuses, the importer must read why
+            self._fail(f"GripperPlant FMU: the plant cannot be built from these parameters: {exc}")
+            raise
         for name, value in self.pending.items():
             self.plant.set_input(name, value)
 

@@ -366,3 +366,16 @@ def test_pneumatic_snap_scene_as_fmu_matches_the_direct_run():
                                    atol=1e-9 * scale)
     assert direct_run.summary["snap"]["triggered"]
     assert fmu_run.summary["snap"] == direct_run.summary["snap"]
+
+
+def test_fmu_starts_at_the_experiment_start_time(fmu):
+    # fmi2SetupExperiment's start time reaches the plant: stepping from t0 = 1 s is accepted (the plant refuses a
+    # step that does not start at its own time, and the FMU would answer fmi2Discard -> NumericalError).
+    settings = MasterSettings(step=H, start_time=1.0, stop_time=1.01, record=("plant.chamber_pressure",))
+    d = Diagram()
+    d.add(FmuBlock("plant", fmu))
+    for port in d.blocks["plant"].inputs:
+        d.fix(f"plant.{port}", 0.0)
+    r = Master(d, settings).run()
+    np.testing.assert_allclose(r.time, 1.0 + H * np.arange(11), rtol=0, atol=1e-15)
+    assert np.all(r["plant.chamber_pressure"] == 0.0)
