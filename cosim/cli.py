@@ -9,7 +9,7 @@ import importlib
 import sys
 
 from cosim.errors import BenchError, NumericalError
-from plant_models.errors import PlantNumericalError
+from plant_models.errors import ModelConfigError, PlantNumericalError
 
 # verb -> module; imported only when that verb runs, so `hcm run` never imports python-can unless the scene needs it.
 COMMANDS = {
@@ -38,11 +38,13 @@ def main(argv=None):
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (BenchError, PlantNumericalError) as exc:
+    except (BenchError, PlantNumericalError, ModelConfigError) as exc:
         if args.debug:
             raise
         print(f"error: {exc}", file=sys.stderr)
-        return exc.exit_status if isinstance(exc, BenchError) else NumericalError.exit_status
+        if isinstance(exc, BenchError):
+            return exc.exit_status
+        return NumericalError.exit_status if isinstance(exc, PlantNumericalError) else 2
     except KeyboardInterrupt:
         print("error: interrupted", file=sys.stderr)
         return 130

@@ -1,4 +1,10 @@
-"""The bench's exception tree: user-facing errors carry one line that the CLI prints without a traceback."""
+"""The bench's exception tree: user-facing errors carry one line that the CLI prints without a traceback.
+
+``plant_models`` may not import cosim: it raises ``plant_models.errors.PlantNumericalError`` and
+``ModelConfigError``, which the CLI reports like :class:`NumericalError` (exit 3) and bad input (exit 2).
+"""
+
+from plant_models.errors import PlantNumericalError
 
 
 class BenchError(Exception):
@@ -15,7 +21,7 @@ class ConfigError(BenchError):
     """A parameter or option given on the command line or in a config file is not allowed."""
 
 
-class NumericalError(BenchError):
+class NumericalError(BenchError, PlantNumericalError):
     """The integration blew up, tunnelled, or a forced step is unstable; nothing is written out."""
 
     exit_status = 3

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from cosim.errors import NumericalError
+from plant_models.errors import PlantNumericalError
 from plant_models.pymunk_finger import ChainGeometry, ChainParams
 from plant_models.ribbon import RibbonParams
 
@@ -151,7 +151,7 @@ class ChainReference:
         sol = solve_ivp(self.rhs, (0.0, t_end), x0, method="Radau", jac=self.jacobian, args=(force_law,),
                         rtol=rtol, atol=atol, max_step=max_step, t_eval=t_eval, events=events)
         if not sol.success:
-            raise NumericalError(f"chain reference failed at t = {sol.t[-1]:.6g} s: {sol.message}")
+            raise PlantNumericalError(f"chain reference failed at t = {sol.t[-1]:.6g} s: {sol.message}")
         g = self.geom
         w = np.array([g.middle(x[:N]) for x in sol.y.T])
         wd = np.array([g.middle(x[:N], x[N:])[1] for x in sol.y.T])

@@ -11,3 +11,7 @@ class UnstableStepError(PlantNumericalError):
     def __init__(self, what, step, largest_stable):
         self.step, self.largest_stable = step, largest_stable
         super().__init__(f"{what}: step {step:.3g} s is unstable; the largest stable step is {largest_stable:.3g} s")
+
+
+class ModelConfigError(ValueError):
+    """A model parameter is outside what the model allows (the CLI reports it as bad input, exit status 2)."""

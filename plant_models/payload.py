@@ -8,7 +8,7 @@ on the table. pymunk is passed in by the caller (only the pymunk fingers import 
 
 from dataclasses import dataclass
 
-from cosim.errors import ConfigError
+from plant_models.errors import ModelConfigError
 
 KINDS = ("tape_roll", "cylinder", "box")
 FINGER_CATEGORY, PAYLOAD_CATEGORY, TABLE_CATEGORY = 0b1, 0b10, 0b100   # pymunk collision categories
@@ -31,15 +31,15 @@ class PayloadParams:
 
     def validate(self):
         if self.kind not in KINDS:
-            raise ConfigError(f"payload.kind = {self.kind!r}: allowed {', '.join(KINDS)}")
+            raise ModelConfigError(f"payload.kind = {self.kind!r}: allowed {', '.join(KINDS)}")
         if not self.mass > 0.0:
-            raise ConfigError(f"payload.mass = {self.mass} kg: must be > 0")
+            raise ModelConfigError(f"payload.mass = {self.mass} kg: must be > 0")
         if self.kind == "tape_roll" and not 0.0 <= self.inner_diameter < self.outer_diameter:
-            raise ConfigError(f"payload.inner_diameter = {self.inner_diameter} m: allowed 0 <= value < "
+            raise ModelConfigError(f"payload.inner_diameter = {self.inner_diameter} m: allowed 0 <= value < "
                               f"outer_diameter ({self.outer_diameter} m)")
         for name in ("outer_diameter", "width", "height"):
             if not getattr(self, name) > 0.0:
-                raise ConfigError(f"payload.{name} = {getattr(self, name)} m: must be > 0")
+                raise ModelConfigError(f"payload.{name} = {getattr(self, name)} m: must be > 0")
         return self
 
 

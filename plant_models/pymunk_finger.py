@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cosim.errors import ConfigError, NumericalError
+from plant_models.errors import ModelConfigError, PlantNumericalError
 from plant_models.payload import FINGER_CATEGORY, TABLE_CATEGORY
 from plant_models.ribbon import RIBBON_PNEUMATIC, RibbonParams, open_deflection
 
@@ -47,17 +47,17 @@ class ChainParams:
 
     def validate(self):
         if self.N < 4 or self.N % 2:
-            raise ConfigError(f"chain.N = {self.N}: must be an even integer >= 4")
+            raise ModelConfigError(f"chain.N = {self.N}: must be an even integer >= 4")
         if not 0.0 <= self.imperfection < 0.1:
-            raise ConfigError(f"chain.imperfection = {self.imperfection} rad: allowed 0 <= value < 0.1")
+            raise ModelConfigError(f"chain.imperfection = {self.imperfection} rad: allowed 0 <= value < 0.1")
         if self.dt is not None and not self.dt > 0.0:
-            raise ConfigError(f"chain.dt = {self.dt} s: must be > 0 (or None for the stable step)")
+            raise ModelConfigError(f"chain.dt = {self.dt} s: must be > 0 (or None for the stable step)")
         if not 0.0 < self.step_safety <= 1.0:
-            raise ConfigError(f"chain.step_safety = {self.step_safety}: allowed 0 < value <= 1")
+            raise ModelConfigError(f"chain.step_safety = {self.step_safety}: allowed 0 < value <= 1")
         if not 0.0 < self.pad_extent <= 1.0:
-            raise ConfigError(f"chain.pad_extent = {self.pad_extent}: allowed 0 < value <= 1")
+            raise ModelConfigError(f"chain.pad_extent = {self.pad_extent}: allowed 0 < value <= 1")
         if self.pad_thickness < 0.0 or self.pad_friction < 0.0 or self.collision_slop < 0.0:
-            raise ConfigError("chain.pad_thickness, pad_friction and collision_slop must be >= 0")
+            raise ModelConfigError("chain.pad_thickness, pad_friction and collision_slop must be >= 0")
         return self
 
 
@@ -69,7 +69,7 @@ class ChainGeometry:
     def __init__(self, ribbon: RibbonParams, chain: ChainParams):
         chain.validate()
         if ribbon.ends not in ("clamped", "pinned"):
-            raise ConfigError(f"ribbon.ends = {ribbon.ends!r}: allowed 'clamped' or 'pinned'")
+            raise ModelConfigError(f"ribbon.ends = {ribbon.ends!r}: allowed 'clamped' or 'pinned'")
         self.ribbon, self.chain = ribbon, chain
         N = chain.N
         self.N, self.mid = N, N // 2
@@ -175,7 +175,7 @@ class ChainGeometry:
                 F += step[N + 2]
             if np.max(np.abs(step[:N])) < tol and np.max(np.abs(r[N:])) < 1e-9:
                 return th, F, lam
-        raise NumericalError(f"chain equilibrium did not converge (N = {N}, w_target = {w_target}, force = {F})")
+        raise PlantNumericalError(f"chain equilibrium did not converge (N = {N}, w_target = {w_target}, force = {F})")
 
     def open_state(self, side=+1.0):
         """The stable state on ``side`` (+1 open, -1 closed) with no push: (theta, lam)."""
@@ -228,7 +228,7 @@ class ChainGeometry:
                     break                        # on a stable equilibrium
                 try:
                     trial = self.equilibrium(th + amp * v, force=F, w_target=float(w), lam=lam)
-                except NumericalError:
+                except PlantNumericalError:
                     continue
                 if self._unstable_direction(*trial) is None:
                     (th, F, lam), v = trial, None
@@ -436,15 +436,15 @@ class PymunkFingers:
         self.omega_max = geom.modes(theta_open, lam)[-1]
         self.dt_stable = chain.step_safety / self.omega_max
         if chain.dt is not None and chain.dt > self.dt_stable:
-            raise NumericalError(
+            raise PlantNumericalError(
                 f"chain.dt = {chain.dt:.3g} s is unstable for N = {chain.N} (omega_max = {self.omega_max:.4g} rad/s):"
                 f" the largest stable step is {self.dt_stable:.3g} s")
         self.dt = chain.dt if chain.dt is not None else self.dt_stable
         self.tau = geom.damping_time(theta_open, lam)
         if (mirror or solo) and payload is not None:
-            raise ConfigError("mirror/solo = True with a payload: a payload is simulated between two fingers")
+            raise ModelConfigError("mirror/solo = True with a payload: a payload is simulated between two fingers")
         if closed and not solo:
-            raise ConfigError("closed = True needs solo = True: the free closed ribbon overlaps the other finger")
+            raise ModelConfigError("closed = True needs solo = True: the free closed ribbon overlaps the other finger")
         self.solo = bool(solo)
         self.mirrored = False if solo else (payload is None if mirror is None else bool(mirror))
         theta0 = geom.open_state(-1.0)[0] if closed else theta_open
@@ -632,7 +632,7 @@ class PymunkFingers:
         self._check_energy(ke + self._payload_ke())
 
     def _tunnel(self, v, dt):
-        raise NumericalError(
+        raise PlantNumericalError(
             f"pymunk fingers tunnel at t = {self.time:.6f} s: a point moves {v:.3g} m/s, {v * dt * 1e3:.3g} mm per"
             f" step against a {self._min_radius * 1e3:.3g} mm contact radius; use a step below {dt:.3g} s")
 
@@ -640,7 +640,7 @@ class PymunkFingers:
         E = self.elastic_energy() + kinetic
         bound = self.chain.energy_limit * (self._energy0 + self._work + self._lift_work() + 1e-3)
         if not (math.isfinite(E) and E < bound):
-            raise NumericalError(f"pymunk fingers blew up at t = {self.time:.6f} s: energy {E:.4g} J > {bound:.4g} J"
+            raise PlantNumericalError(f"pymunk fingers blew up at t = {self.time:.6f} s: energy {E:.4g} J > {bound:.4g} J"
                                  f" (step {self._last_dt:.3g} s, stable up to {self.dt_stable:.3g} s)")
 
     def _lift_work(self):
@@ -754,7 +754,7 @@ def _snap_run(ribbon, chain, law, t_max, record_every, onset):
         if fingers.touching_mirror():
             return SnapResult(fingers.time if t_onset is None else t_onset, fingers.time, f_max, gap_open,
                               np.array(ts), np.array(ws), np.array(gaps))
-    raise NumericalError(f"snap: the finger did not close within t_max = {t_max} s")
+    raise PlantNumericalError(f"snap: the finger did not close within t_max = {t_max} s")
 
 
 def force_snap(ribbon: RibbonParams, chain: ChainParams = ChainParams(), push=None, push_factor=1.5, t_max=0.5,
@@ -767,7 +767,7 @@ def force_snap(ribbon: RibbonParams, chain: ChainParams = ChainParams(), push=No
     F = -(push if push is not None else push_factor * snap_force(ribbon))
 
     if -F <= ChainGeometry(ribbon, chain).snap_point()[0]:
-        raise ConfigError(f"force_snap push = {-F:.4g} N: must exceed the chain's snap force")
+        raise ModelConfigError(f"force_snap push = {-F:.4g} N: must exceed the chain's snap force")
     return _snap_run(ribbon, chain, lambda f, w, wd: F, t_max, record_every, lambda t_on, fingers, F: 0.0)
 
 

@@ -4,7 +4,7 @@ from dataclasses import replace
 
 import pytest
 
-from cosim.errors import ConfigError
+from plant_models.errors import ModelConfigError
 from plant_models.grasp import RIBBON_PNEUMATIC_DOME, GraspProtocol, capacity, grasp_and_lift
 from plant_models.payload import PayloadParams
 from plant_models.pymunk_finger import ChainParams, PymunkFingers
@@ -58,7 +58,7 @@ def test_tape_roll_is_an_annulus():
                                            (dict(inner_diameter=0.05), "payload.inner_diameter"),
                                            (dict(kind="box", width=-1.0), "payload.width")])
 def test_bad_payload_is_refused_naming_the_field(change, field):
-    with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
+    with pytest.raises(ModelConfigError, match=field.replace(".", r"\.")):
         replace(PayloadParams(), **change).validate()
 
 

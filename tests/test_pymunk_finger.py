@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from cosim.errors import ConfigError, NumericalError
+from plant_models.errors import ModelConfigError, PlantNumericalError
 from plant_models.chain_reference import ChainReference
 from plant_models.pymunk_finger import ChainGeometry, ChainParams, PusherProtocol, PymunkFingers, force_snap
 from plant_models.ribbon import RIBBON_MOTOR, RIBBON_PNEUMATIC
@@ -100,7 +100,7 @@ def test_no_tunnelling_at_snap_speed():
 
 def test_unstable_forced_step_is_refused():
     stable = PymunkFingers(RIBBON_PNEUMATIC, ChainParams(N=16)).stable_step()
-    with pytest.raises(NumericalError, match=f"largest stable step is {stable:.3g} s"):
+    with pytest.raises(PlantNumericalError, match=f"largest stable step is {stable:.3g} s"):
         PymunkFingers(RIBBON_PNEUMATIC, ChainParams(N=16, dt=2.0 * stable))
     PymunkFingers(RIBBON_PNEUMATIC, ChainParams(N=16, dt=0.9 * stable))   # a stable forced step is accepted
 
@@ -110,7 +110,7 @@ def test_blow_up_is_detected_not_returned():
     f = PymunkFingers(RIBBON_PNEUMATIC, ChainParams(N=16, gravity=0.0, loss_factor=0.0))
     f.fingers[0].bodies[8].velocity = (0.5, 0.0)            # excite the high modes
     f.dt = 8.0 * f.dt_stable                                 # bypass the refusal, as a bug would
-    with pytest.raises(NumericalError, match="blew up|tunnel"):
+    with pytest.raises(PlantNumericalError, match="blew up|tunnel"):
         for _ in range(200):
             f.step(f.dt, lambda w, wd: 0.0)
 
@@ -142,7 +142,7 @@ def test_step_calls_force_fn_every_substep_for_each_finger():
 
 
 def test_closed_start_needs_a_solo_finger():
-    with pytest.raises(ConfigError, match="solo"):
+    with pytest.raises(ModelConfigError, match="solo"):
         PymunkFingers(RIBBON_PNEUMATIC, ChainParams(N=16), closed=True)
 
 
@@ -171,5 +171,5 @@ def test_motor_finger_snaps_in_the_measured_time_under_the_stated_protocol():
 
 
 def test_force_below_snap_force_is_refused():
-    with pytest.raises(ConfigError, match="snap force"):
+    with pytest.raises(ModelConfigError, match="snap force"):
         force_snap(RIBBON_MOTOR, ChainParams(N=16), push_factor=0.5)
