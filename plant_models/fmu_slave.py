@@ -1,8 +1,9 @@
 """The pythonfmu slave that exports :class:`plant_models.gripper.GripperPlant` as an FMI 2.0 co-simulation FMU.
 
 A thin adapter: FMI variables are the plant's ports under the same names, parameters map onto ``GripperParams``
-fields (every leaf of the parameter tree, units in ``FIELDS``), ``do_step`` is ``GripperPlant.do_step`` and the FMU state is the plant's whole state
-(``GripperPlant.get_state`` / ``set_state``: continuous state, valve delay lines, time, counters), because
+and ``Numerics`` fields (every leaf of the parameter tree, units in ``FIELDS``), ``do_step`` is
+``GripperPlant.do_step`` and the FMU state is the plant's whole state (``GripperPlant.get_state`` / ``set_state``:
+continuous state, valve delay lines, time, counters), because
 pythonfmu's built-in state only covers variables that have setters.
 
 The interface (variable names, units, descriptions, start values, finger model) is written at build time into
@@ -91,7 +92,8 @@ PREFIXES = {
     "exhaust": ("exhaust_", "closing chamber exhaust valve "),
     "release_inlet": ("release_inlet_", "release chamber inlet valve "),
     "release_exhaust": ("release_exhaust_", "release chamber exhaust valve "),
-    "finger": ("finger_", "finger pair: "), "finger.ribbon": ("ribbon_", "ribbon: "), "numerics": ("integrator_", "plant "),
+    "finger": ("finger_", "finger pair: "), "finger.ribbon": ("ribbon_", "ribbon: "),
+    "numerics": ("integrator_", "plant "),
 }
 NAME_OVERRIDES = {"finger.payload_mass": "payload_mass", "finger.payload_diameter": "payload_diameter",
                   "numerics.step": "internal_step"}

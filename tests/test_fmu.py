@@ -190,7 +190,8 @@ def test_bad_parameter_reaches_the_importer_as_a_logged_error(fmu, caplog):
 def test_unknown_finger_and_parameter_are_refused(fmu, tmp_path):
     with pytest.raises(ConfigError, match=r"finger = 'beam' is not allowed: one of rom, pymunk"):
         build_fmu(tmp_path, finger="beam")
-    with pytest.raises(ConfigError, match=r"'suply_pressure' = 100000.0 is not a variable .*did you mean 'supply_pressure'"):
+    with pytest.raises(ConfigError,
+                       match=r"'suply_pressure' = 100000.0 is not a variable .*did you mean 'supply_pressure'"):
         FmuBlock("plant", fmu, parameters={"suply_pressure": 1e5})
 
 
