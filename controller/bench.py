@@ -66,7 +66,8 @@ class BenchParams:
     release_timeout: float = 2.0
     """Longest wait from RELEASE to OPEN, s (assumed as for the grasp)."""
     telemetry_timeout: float = 0.5
-    """No valid telemetry frame for this long is an interface error, s (50 telemetry cycles)."""
+    """No valid telemetry frame for this long, at a session's start or while waiting, is an error, s (50 telemetry
+    cycles)."""
     reset_faults: tuple = ("COMMAND_TIMEOUT",)
     """Latched faults that a command clears with RESET_FAULT before it starts ("*": any). COMMAND_TIMEOUT is what
     the firmware latches when the previous session's heartbeats stopped, so it is expected at every session start
@@ -442,8 +443,14 @@ class BenchController:
             now = self.clock.now()
             if now >= deadline:
                 return False
+            last = self._last_telemetry_clock
+            if last is not None and now - last > self.params.telemetry_timeout:
+                raise self._silence_error(self.params.telemetry_timeout, lost=True)
             self._heartbeat_if_due()
-            msg = self.clock.recv(self.bus, min(deadline, self._next_heartbeat))
+            until = min(deadline, self._next_heartbeat)
+            if last is not None:
+                until = min(until, last + self.params.telemetry_timeout + 1e-9)
+            msg = self.clock.recv(self.bus, until)
             if msg is not None:
                 self._handle(msg)
         return True
@@ -498,8 +505,9 @@ class BenchController:
             if self.clock.now() >= deadline:
                 raise BenchCommandError(f"{request}: state {self._state.state}, not {target}, after {timeout:g} s")
             if repeats == self.params.max_repeats:
-                raise BenchCommandError(f"{request}: no reaction from the firmware (state {self._state.state}) after "
-                                        f"{repeats + 1} sends; check wiring, bitrate and the firmware's node")
+                raise BenchCommandError(f"{request}: no reaction from the firmware (state {self._state.state}, "
+                                        f"telemetry {self._state.telemetry_frames} frames) after {repeats + 1} "
+                                        f"sends; check wiring, bitrate and the firmware's node")
             repeats += 1
             self._emit(f"send {request} (repeat {repeats})")
             self.send_request(request)
@@ -529,8 +537,9 @@ class BenchController:
     def _idle_until(self, t):
         self.wait_for(lambda s: False, max(0.0, t - self.clock.now()))
 
-    def _silence_error(self, timeout):
-        return BenchCommandError(f"no valid {TELEMETRY} frame within {timeout:g} s "
+    def _silence_error(self, timeout, lost=False):
+        where = f"since state {self._state.state}" if lost else "on the bus"
+        return BenchCommandError(f"no valid {TELEMETRY} frame within {timeout:g} s {where} "
                                  f"({self._state.rx_rejected_crc} dropped for CRC/length); is the firmware on the bus?")
 
     def _heartbeat_if_due(self):

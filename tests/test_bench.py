@@ -8,6 +8,7 @@ times in these tests are exact multiples of the tick; one test runs the same aga
 
 import collections
 import dataclasses
+import json
 import math
 import os
 import subprocess
@@ -123,6 +124,7 @@ class Script:
     ignore_commands: bool = False
     fault_on_grasp: str = ""     # go to FAULT with this code instead of inflating
     start_fault: str = ""        # start in FAULT with this code (e.g. left by an earlier session)
+    mute_in: str = ""            # stop sending telemetry once in this state (a firmware that hangs there)
     corrupt_every: int = 0       # every k-th telemetry frame goes out with a broken CRC
     replay_every: int = 0        # every k-th telemetry frame is followed by a copy of itself
 
@@ -143,6 +145,7 @@ class ScriptedFirmware:
         self.heartbeats = []   # times
         self.tx_counter = {"HCM_Telemetry": 0, "HCM_Status": 0}
         self.telemetry_sent = self.corrupted = self.replayed = 0
+        self.muted = False
 
     @property
     def time(self):
@@ -152,7 +155,8 @@ class ScriptedFirmware:
         while (msg := self.bus.recv(timeout=0)) is not None:
             self._receive(msg)
         self._advance_state()
-        if self.tick % 10 == 0:
+        self.muted = self.muted or self.state == self.script.mute_in
+        if self.tick % 10 == 0 and not self.muted:
             self._send_telemetry()
         if self.tick % 100 == 0:
             self._send("HCM_Status", {"RefusedRange": self.refused_count, "RejectedCounter": self.rejected_counter})
@@ -319,6 +323,19 @@ def test_no_reaction_gives_up_after_the_repeats(rig):
     assert all(b - a >= params.ack_timeout - TICK for a, b in zip(times, times[1:]))
 
 
+def test_telemetry_going_silent_is_reported(rig):
+    params = bench.BenchParams()
+    controller, firmware = rig(script=Script(mute_in="SNAPPED"), params=params)
+    with pytest.raises(bench.BenchCommandError, match="no valid HCM_Telemetry frame within 0.5 s since state "
+                                                      "INFLATING"):
+        controller.grasp()
+    # it gives up at the first tick after one telemetry timeout past the last frame it saw (the last 10 ms frame
+    # before SNAPPED), long before the 2 s grasp timeout
+    snapped_tick = round(firmware.commands[0][0] / TICK) + firmware.script.inflate_ticks - 1
+    last_frame = (snapped_tick - 1) // 10 * 10 * TICK
+    assert last_frame + params.telemetry_timeout < firmware.time <= last_frame + params.telemetry_timeout + 2 * TICK
+
+
 def test_fault_is_reported_with_its_code(rig):
     controller, _ = rig(script=Script(fault_on_grasp="INFLATE_TIMEOUT"))
     with pytest.raises(bench.BenchCommandError, match="FAULT INFLATE_TIMEOUT"):
@@ -409,7 +426,6 @@ def test_session_log_reads_back_frame_for_frame(rig, tmp_path, can_name):
     # telemetry every 10 ms on the scripted firmware's clock, taken by the bench within the tick it arrives
     assert all(abs(b - a - 0.010) < 1e-9 for a, b in zip(times, times[1:]))
     assert len(rows) - 1 == snap.telemetry_frames
-    import json
     session = json.loads((tmp_path / "log" / "session.json").read_text())
     assert session["final"]["state"] == "HOLDING"
     assert any("GRASP -> HOLDING" in e["event"] for e in session["events"])
@@ -585,14 +601,10 @@ def test_open_bus_failure_names_interface_and_channel(clean_env):
 
 # --- the command line ---------------------------------------------------------------------------------------------
 
-RUN_CLI = ("import sys; from cosim import cli; cli.COMMANDS.setdefault('bench', 'controller.cli_bench'); "
-           "sys.exit(cli.main(sys.argv[1:]))")
-
-
 def run_cli(*argv, tmp_path):
     env = {k: v for k, v in os.environ.items() if not k.startswith("CAN_")}
     env["HOME"] = str(tmp_path)  # no ~/can.conf of the user
-    return subprocess.run([sys.executable, "-c", RUN_CLI, *argv], capture_output=True, text=True, timeout=60,
+    return subprocess.run([sys.executable, "-m", "cosim.cli", *argv], capture_output=True, text=True, timeout=60,
                           cwd=tmp_path, env=env)
 
 
@@ -616,7 +628,6 @@ def test_cli_grasp_on_the_simulated_rig_writes_its_log(tmp_path):
     assert any("state=INFLATING" in line for line in out) and "\x1b" not in done.stdout  # plain lines, no tty
     frames = list(can.LogReader(str(tmp_path / "session" / "can.asc")))
     assert {f.arbitration_id for f in frames} == {0x100, 0x110, 0x200, 0x210}
-    import json
     session = json.loads((tmp_path / "session" / "session.json").read_text())
     assert session["final"]["state"] == "HOLDING" and session["result"]["command"] == "grasp"
 
