@@ -20,6 +20,8 @@ drives the simulated gripper in simulated time (faster or slower than real time,
 The rig owns its network (``driven=True``: only the rig moves time); nothing here runs on the wall clock.
 """
 
+import dataclasses
+
 import can
 
 from cosim.errors import ConfigError
@@ -113,6 +115,35 @@ class SimulatedRig:
         while (msg := bus.recv(timeout=0)) is None and self.time < until:
             self.step()
         return msg
+
+    # -- a scheduled bench on this rig (the CAN scene) -----------------------------------------------------------
+    def run_script(self, schedule, duration, can_log=None, on_step=None):
+        """Run a :class:`controller.bench.BenchScript` with ``schedule`` (``[(t, request), ...]``) on this rig's
+        network until ``duration`` s, as a scene does: each period the bench is served, then the rig steps.
+
+        can_log: path of a CAN log of every frame on the network (``.asc`` is byte-identical for the same seed;
+            any python-can writer by suffix). on_step: called with the rig after each step (a recorder).
+        Returns a dict: ``states`` [(t, state)] as the bench saw them, ``bus`` (the network's statistics),
+        ``telemetry`` (the bench's last snapshot as a dict) and ``outputs`` (the plant's and firmware's at the end).
+        """
+        from controller.bench import BenchController, BenchScript, NetworkClock
+
+        bus = can.Bus(interface="hcmsim", channel=self.bus.channel_id, network=self.network)
+        if can_log is not None:
+            self.network.open_log(can_log)
+        try:
+            script = BenchScript(BenchController(bus, clock=NetworkClock(self.network)), schedule)
+            while self.time < duration - 1e-12:
+                script.do_step(self.time, self.dt)
+                self.step()
+                if on_step is not None:
+                    on_step(self)
+        finally:
+            if can_log is not None:
+                self.network.close_logs()
+            bus.shutdown()
+        return {"states": script.states, "bus": self.network.statistics(),
+                "telemetry": dataclasses.asdict(script.controller.snapshot()), "outputs": self.outputs()}
 
     # -- what a test or a summary reads ------------------------------------------------------------------------------
     def outputs(self):

@@ -637,3 +637,29 @@ def test_cli_cycle_out_of_range_is_refused_before_opening(tmp_path):
     assert done.returncode == 2
     assert done.stderr.strip() == "error: cycle F: 40.0 Hz is outside 0.01..5 Hz (each half period must leave " \
                                   "time for a snap)"
+
+
+def test_scripted_rig_run_is_reproducible_under_faults(tmp_path):
+    # the CAN scene's path: a scheduled bench on the rig's network with seeded faults; the same seed must give the
+    # byte-identical CAN log, and the E2E checks on both sides must catch the corrupted frames
+    from cosim.rig import SimulatedRig
+    from cosim.simbus import FaultConfig
+    from controller.cli_bench import SIM_PLANT_STEP
+
+    faults = FaultConfig(corrupt_probability=0.05, corrupt_mode="undetected")
+    results = []
+    for run in ("a", "b"):
+        rig = SimulatedRig(plant_step=SIM_PLANT_STEP, seed=3, faults=faults)
+        results.append(rig.run_script([(0.05, "GRASP")], 0.3, can_log=tmp_path / f"{run}.asc"))
+        rig.close()
+    assert (tmp_path / "a.asc").read_bytes() == (tmp_path / "b.asc").read_bytes()
+    result = results[0]
+    assert [s for _, s in result["states"]][-1] == "HOLDING" and result["outputs"]["finger_closed"]
+    frames = list(can.LogReader(str(tmp_path / "a.asc")))
+    assert len(frames) == result["bus"]["frames"] > 0
+    corrupted = result["bus"]["corrupted"]
+    assert corrupted > 0
+    # each corrupted frame was dropped by whichever side received it (the firmware counts its own in HCM_Status,
+    # which it sends every 100 ms, so its last count may lag by the frames since then)
+    telemetry = result["telemetry"]
+    assert 0 < telemetry["rx_rejected_crc"] + telemetry["fw_rejected_corrupt"] <= corrupted
