@@ -388,9 +388,8 @@ class BenchController:
         """
         check_cycle_request(cycles, rate, self.params)
         half = 0.5 / rate
-        self._prepare()
+        done = list(self._prepare())
         start = self.clock.now()
-        done = []
         for k in range(cycles):
             for edge, (request, target) in enumerate((("GRASP", "HOLDING"), ("RELEASE", "OPEN"))):
                 due = start + (2 * k + edge) * half
@@ -469,8 +468,7 @@ class BenchController:
             raise ConfigError(f"mode: {self.params.mode!r} is not one of {', '.join(str(m) for m in modes)}")
 
     def _transitions(self, steps):
-        self._prepare()
-        return tuple(self._transition(request, target, limit) for request, target, limit in steps)
+        return self._prepare() + tuple(self._transition(request, target, limit) for request, target, limit in steps)
 
     def _transition(self, request, target, timeout):
         """Send ``request`` (repeating it while the firmware shows no reaction) and wait for ``target``.
@@ -520,12 +518,15 @@ class BenchController:
         return Transition(request, start, target, self.clock.now(), repeats)
 
     def _prepare(self):
-        """Drop what is queued, wait for fresh telemetry; clear a fault the session may clear (BenchParams.reset_faults)."""
+        """Drop what is queued, wait for fresh telemetry; clear a fault the session may clear (BenchParams.reset_faults).
+
+        Returns the RESET_FAULT transition, if one was needed, as a 0- or 1-tuple."""
         self.service()
         self.status(timeout=self.params.telemetry_timeout)
         state = self._state
         if state.state == "FAULT" and (state.fault in self.params.reset_faults or "*" in self.params.reset_faults):
-            self.reset_fault()
+            return (self.reset_fault(),)
+        return ()
 
     def _raise_if_fault(self, request):
         state = self._state
@@ -682,6 +683,13 @@ class SessionLog:
         self._session["params"] = dataclasses.asdict(params)
 
     def frame(self, msg):
+        """Log one frame. A session has one bus, so the log's channel is the writer's default: python-can's
+        writers turn a channel name into a number from its trailing digits, which for names such as
+        ``PCAN_USBBUS1`` is harmless but for others overflows BLF's 16-bit channel field."""
+        if msg.channel is not None:
+            msg = can.Message(timestamp=msg.timestamp, arbitration_id=msg.arbitration_id,
+                              is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
+                              is_error_frame=msg.is_error_frame, dlc=msg.dlc, data=msg.data, is_rx=msg.is_rx)
         self._can.on_message_received(msg)
 
     def telemetry(self, snapshot):

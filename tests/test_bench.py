@@ -255,8 +255,8 @@ def rig(tmp_path):
     """(controller factory, firmware), each pair on a fresh virtual channel; buses shut down afterwards."""
     buses = []
 
-    def make(script=None, params=bench.BenchParams(), log=None):
-        channel = f"bench-{uuid.uuid4()}"
+    def make(script=None, params=bench.BenchParams(), log=None, channel_suffix=""):
+        channel = f"bench-{uuid.uuid4()}{channel_suffix}"
         script = script or Script()
         bench_bus = can.Bus(interface="virtual", channel=channel)
         firmware = ScriptedFirmware(can.Bus(interface="virtual", channel=channel), script)
@@ -407,7 +407,8 @@ def test_cycle_out_of_range_is_refused(cycles, rate, field):
 
 @pytest.mark.parametrize("can_name", ["can.asc", "can.log", "can.blf"])
 def test_session_log_reads_back_frame_for_frame(rig, tmp_path, can_name):
-    controller, firmware = rig(log=can_name)
+    # the virtual channel's name ends in the digits of a uuid: python-can's BLF writer would overflow on it
+    controller, firmware = rig(log=can_name, channel_suffix="1234567890")
     controller.grasp()
     snap = controller.snapshot()
     controller.close()
@@ -519,6 +520,13 @@ def test_rig_watchdog_fires_when_the_bench_goes_quiet(sim_rig):
     assert sim.hal.valves == [0.0, 0.0, 0.0, 0.0]
     controller.grasp()  # the next command clears the stale timeout first
     assert sim.plant.output("finger_closed")
+    # quiet again while holding: the safe state closes every valve and the bistable finger stays closed
+    sim.advance_to(sim.time + 2 * sim.config.watchdog_timeout)
+    assert (sim.firmware.state_name(), sim.firmware.fault_name()) == ("FAULT", "COMMAND_TIMEOUT")
+    assert sim.hal.valves == [0.0, 0.0, 0.0, 0.0] and sim.plant.output("finger_closed")
+    result = controller.release()  # RESET_FAULT returns the firmware to HOLDING, then RELEASE opens
+    assert [(t.request, t.reached) for t in result.transitions] == [("RESET_FAULT", "HOLDING"), ("RELEASE", "OPEN")]
+    assert sim.plant.output("finger_open")
 
 
 def test_bench_script_under_a_stepping_loop(sim_rig):
