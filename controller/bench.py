@@ -315,6 +315,20 @@ class NetworkClock:
                              "(scheduled requests) or run against cosim.rig.SimulatedRig")
 
 
+def check_params(params, db=None):
+    """Refuse targets outside the DBC's signal ranges and an unknown mode (ConfigError naming the field)."""
+    command = (db or load_database()).get_message_by_name(COMMAND)
+    for field, signal_name in (("closing_target", "ClosingTarget"), ("release_target", "ReleaseTarget")):
+        signal = command.get_signal_by_name(signal_name)
+        value = getattr(params, field)
+        if not signal.minimum <= value <= signal.maximum:
+            raise ConfigError(f"{field}: {value / 1e3:g} kPa is outside the DBC's {signal.minimum / 1e3:g}.."
+                              f"{signal.maximum / 1e3:g} kPa for {signal_name}")
+    modes = [str(m) for m in command.get_signal_by_name("Mode").choices.values()]
+    if params.mode not in modes:
+        raise ConfigError(f"mode: {params.mode!r} is not one of {', '.join(modes)}")
+
+
 def check_cycle_request(cycles, rate, params=BenchParams()):
     """Refuse a ``cycle N F`` outside what the bench allows (ConfigError naming the value and the range)."""
     if isinstance(cycles, bool) or not isinstance(cycles, int) or not 1 <= cycles <= MAX_CYCLES:
@@ -348,7 +362,7 @@ class BenchController:
         self.log = log
         self.observer = observer
         self.codec = FrameCodec(db or load_database())
-        self._check_params()
+        check_params(params, self.codec.db)
         self._state = Snapshot()
         self._tx_counter = {COMMAND: 0, HEARTBEAT: 0}
         self._rx_counter = {TELEMETRY: CounterCheck(), STATUS: CounterCheck()}
@@ -455,18 +469,6 @@ class BenchController:
         return True
 
     # -- internals -------------------------------------------------------------------------------------------------
-    def _check_params(self):
-        command = self.codec.message(COMMAND)
-        for field, signal_name in (("closing_target", "ClosingTarget"), ("release_target", "ReleaseTarget")):
-            signal = command.get_signal_by_name(signal_name)
-            value = getattr(self.params, field)
-            if not signal.minimum <= value <= signal.maximum:
-                raise ConfigError(f"{field}: {value / 1e3:g} kPa is outside the DBC's {signal.minimum / 1e3:g}.."
-                                  f"{signal.maximum / 1e3:g} kPa for {signal_name}")
-        modes = command.get_signal_by_name("Mode").choices.values()
-        if self.params.mode not in [str(m) for m in modes]:
-            raise ConfigError(f"mode: {self.params.mode!r} is not one of {', '.join(str(m) for m in modes)}")
-
     def _transitions(self, steps):
         return self._prepare() + tuple(self._transition(request, target, limit) for request, target, limit in steps)
 

@@ -80,14 +80,15 @@ def main(args):
     if not getattr(args, "debug", False):
         can_config.quiet_backend_logging()
     params = _params(args)
+    bench.check_params(params)
     if args.bench_command == "cycle":
         bench.check_cycle_request(args.cycles, args.rate, params)
     config = can_config.resolve(args.interface, args.channel, args.bitrate, args.can_config, args.can_context)
     if config["interface"] == SIM_INTERFACE and config.get("channel") is None:
         config["channel"] = "rig0"
-    log = None if args.no_log else bench.SessionLog(_log_dir(args), args.can_log or "can.asc")
     view = TelemetryView(sys.stdout)
     with _session(config) as (bus, clock):
+        log = None if args.no_log else bench.SessionLog(_log_dir(args), args.can_log or "can.asc")
         controller = bench.BenchController(bus, params=params, clock=clock, log=log, observer=view.update)
         try:
             view.line(f"bench: {can_config.describe(config)}" + (" (simulated rig, simulated time)"
@@ -133,7 +134,7 @@ def _params(args):
     if args.reset_fault:
         changes["reset_faults"] = ("*",)
     if args.target_pressure_kPa is not None:
-        changes["target_pressure"] = args.target_pressure_kPa * 1e3
+        changes["closing_target"] = args.target_pressure_kPa * 1e3
     return params.replace(**changes) if changes else params
 
 

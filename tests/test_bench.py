@@ -625,6 +625,7 @@ def test_cli_interface_that_cannot_open_is_one_line(tmp_path):
     assert len(lines) == 1 and "Traceback" not in done.stderr, done.stderr
     assert lines[0].startswith("error: cannot open CAN interface 'socketcan' channel 'vcan0'")
     assert elapsed < 30  # "within seconds": bounded loosely, the process start dominates on a loaded machine
+    assert not (tmp_path / "bench_logs").exists()  # nothing written for a session that never opened
 
 
 def test_cli_grasp_on_the_simulated_rig_writes_its_log(tmp_path):
@@ -638,6 +639,20 @@ def test_cli_grasp_on_the_simulated_rig_writes_its_log(tmp_path):
     assert {f.arbitration_id for f in frames} == {0x100, 0x110, 0x200, 0x210}
     session = json.loads((tmp_path / "session" / "session.json").read_text())
     assert session["final"]["state"] == "HOLDING" and session["result"]["command"] == "grasp"
+
+
+def test_cli_target_refused_by_the_real_firmware(tmp_path):
+    # 220 kPa is inside the DBC's ClosingTarget range (0..250 kPa) but above the firmware's target_max (200 kPa)
+    done = run_cli("bench", "--interface", "hcmsim", "--no-log", "--target-pressure", "220", "grasp",
+                   tmp_path=tmp_path)
+    assert done.returncode == 5
+    assert done.stderr.strip() == ("error: GRASP: refused by the firmware (a value out of its configured range: "
+                                   "ClosingTarget=220 kPa, ReleaseTarget=150 kPa, Mode=BANG_BANG)")
+    assert not (tmp_path / "bench_logs").exists()
+    done = run_cli("bench", "--interface", "hcmsim", "--target-pressure", "300", "grasp", tmp_path=tmp_path)
+    assert done.returncode == 2
+    assert done.stderr.strip() == "error: closing_target: 300 kPa is outside the DBC's 0..250 kPa for ClosingTarget"
+    assert not (tmp_path / "bench_logs").exists()  # refused before anything was opened
 
 
 def test_cli_cycle_out_of_range_is_refused_before_opening(tmp_path):
