@@ -25,12 +25,13 @@ def crossing(t, y, level, start=0, falling=True):
     return float(t[i - 1] + frac * (t[i] - t[i - 1])), i
 
 
-def snap(t, gap, pressure, gap_leave, gap_closed, band):
-    """The snap section of the summary (SI inputs; ms and kPa out)."""
+def snap(t, gap, pressure, gap_leave, contact):
+    """The snap section of the summary (SI inputs; ms and kPa out). ``contact``: pad contact at each point."""
     t_start, i0 = crossing(t, gap, gap_leave)
     t_closed = None
     if t_start is not None:
-        t_closed, _ = crossing(t, gap, gap_closed + band, start=i0)
+        touching = np.flatnonzero(np.asarray(contact, dtype=bool)[i0:])
+        t_closed = float(t[i0 + touching[0]]) if touching.size else None
     if t_start is None:
         return {"triggered": False, "t_start_s": None, "duration_ms": None, "pressure_kPa": None}
     p_start = float(np.interp(t_start, t, pressure))

@@ -14,6 +14,7 @@ from plant_models.errors import ModelConfigError, PlantNumericalError
 # verb -> module; imported only when that verb runs, so `hcm run` never imports python-can unless the scene needs it.
 COMMANDS = {
     "run": "cosim.commands.run",
+    "capacity": "cosim.commands.capacity",
     "fmu": "cosim.commands.fmu",
     "bench": "controller.cli_bench",
 }

@@ -11,6 +11,7 @@ source shipped in the FMU's resources (the same code ``hcm run`` imports; nothin
 """
 
 import json
+import math
 import shutil
 import sys
 import tempfile
@@ -100,11 +101,13 @@ def patch_model_description(fmu, variables, outputs_feed_through=True):
         if info.get("description"):
             var.set("description", info["description"])
         typed = var[0]
+        for key, value in typed.attrib.items():     # XML Schema spells the IEEE specials INF, -INF, NaN
+            typed.set(key, {"inf": "INF", "-inf": "-INF", "nan": "NaN"}.get(value, value))
         if typed.tag == "Real":
             if info.get("unit"):
                 typed.set("unit", info["unit"])
             for key in ("min", "max"):
-                if info.get(key) is not None:
+                if info.get(key) is not None and math.isfinite(info[key]):
                     typed.set(key, repr(float(info[key])))
     if not outputs_feed_through:
         for unknown_ in root.findall("ModelStructure/Outputs/Unknown"):

@@ -14,14 +14,14 @@ import numpy as np
 
 from cosim import analysis
 from cosim.blocks import PythonBlock
-from cosim.errors import NumericalError, SceneError
+from cosim.errors import NumericalError
 from cosim.master import Diagram, Master, MasterSettings
 from cosim.schedule import Schedule
 from plant_models.errors import PlantNumericalError
 from plant_models.gripper import INPUTS, OUTPUTS, GripperModel
 
 RECORDED = ("chamber_pressure", "release_chamber_pressure", "chamber_temperature", "finger_gap",
-            "finger_deflection", "finger_velocity", "finger_closed", "squeeze_force", "push_force",
+            "finger_deflection", "finger_velocity", "finger_closed", "pad_contact", "squeeze_force", "push_force",
             "air_mass_used", "valve_energy", "valve_power", "payload_held",
             "inlet_valve_opening", "exhaust_valve_opening", "release_inlet_valve_opening",
             "release_exhaust_valve_opening")
@@ -78,10 +78,22 @@ def build_plant_block(scene, numerics, workdir):
         from cosim.fmu_build import build_fmu, plant_fmu_block
         fmu = build_fmu(workdir, finger=scene.finger)
         return plant_fmu_block(fmu, params=scene.params, numerics=numerics)
-    if scene.finger != "rom":
-        raise SceneError(f"{scene.path}: finger = {scene.finger!r} is not available in this build yet")
+    if scene.finger == "pymunk":
+        from plant_models.gripper_pymunk import PymunkGripperPlant
+        plant = PymunkGripperPlant(scene.params, numerics, scene.chain, scene.payload, scene.table, scene.lift)
+        return PythonBlock("plant", plant)
     from plant_models.gripper import GripperPlant
     return PythonBlock("plant", GripperPlant(scene.params, numerics))
+
+
+def static_reference(scene):
+    """The model's static gaps, band and snap pressure that the summary's definitions use (docs/architecture.md)."""
+    if scene.finger == "pymunk":
+        from plant_models.gripper_pymunk import reference
+        return reference(scene.params, scene.chain, scene.payload)
+    model = GripperModel(scene.params)
+    return {"gap_open": model.gap_open, "gap_closed": model.gap_closed, "gap_leave": model.gap_leave,
+            "band": model.band(), "snap_pressure": model.snap_pressure()}
 
 
 def run_scene(scene, progress=None):
@@ -95,7 +107,12 @@ def run_scene(scene, progress=None):
     summary = summarize(scene, t, columns, wall, cpu, plant, scene.numerics)
     if scene.error_estimate:
         finer = halved(scene.numerics)
-        t2, columns2, wall2, cpu2, plant2 = _simulate(scene, finer, progress, "error check")
+        fine_scene = scene
+        if scene.chain is not None:      # the pymunk fingers' own step halves too
+            from dataclasses import replace
+            fine_scene = replace(scene, chain=replace(scene.chain, step_safety=scene.chain.step_safety / 2.0,
+                                                      dt=None if scene.chain.dt is None else scene.chain.dt / 2.0))
+        t2, columns2, wall2, cpu2, plant2 = _simulate(fine_scene, finer, progress, "error check")
         summary2 = summarize(scene, t2, columns2, wall2, cpu2, plant2, finer)
         summary["numerics"]["error_estimate"] = error_estimate(scene.numerics, columns, summary, columns2,
                                                                summary2, cpu2)
@@ -148,7 +165,8 @@ def _simulate(scene, numerics, progress, label):
     if progress:
         bar = Progress(scene.duration, label)
         diagram.add(PythonBlock("progress", bar))
-    record = [f"plant.{n}" for n in RECORDED] + [f"schedule.{n}" for n in INPUTS]
+    recorded = [n for n in plant.outputs if n in RECORDED or n.startswith("payload_")]
+    record = [f"plant.{n}" for n in recorded] + [f"schedule.{n}" for n in INPUTS]
     settings = MasterSettings(step=scene.macro_step, stop_time=scene.duration, record=record)
     wall0, cpu0 = time.perf_counter(), time.process_time()
     try:
@@ -162,8 +180,9 @@ def _simulate(scene, numerics, progress, label):
             workdir.cleanup()
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     columns = {}
-    for name in RECORDED:
-        columns[name] = (OUTPUTS[name][0], np.asarray(result[f"plant.{name}"], dtype=float))
+    units = getattr(getattr(plant, "obj", None), "OUTPUTS", OUTPUTS)
+    for name in recorded:
+        columns[name] = (units[name][0], np.asarray(result[f"plant.{name}"], dtype=float))
     for name in INPUTS:
         columns[name] = ("1", np.asarray(result[f"schedule.{name}"], dtype=float))
     _check_finite(scene, result.time, columns)
@@ -178,18 +197,13 @@ def _check_finite(scene, t, columns):
 
 
 def summarize(scene, t, columns, wall, cpu, plant_block, numerics):
-    model = GripperModel(scene.params)
+    ref = static_reference(scene)
     col = {k: v for k, (_, v) in columns.items()}
-    band = model.band()
-    snap = analysis.snap(t, col["finger_gap"], col["chamber_pressure"], model.gap_leave, model.gap_closed, band)
-    closed = col["finger_gap"] <= model.gap_closed + band
+    band = ref["band"]
+    snap = analysis.snap(t, col["finger_gap"], col["chamber_pressure"], ref["gap_leave"], col["pad_contact"])
+    closed = col["finger_closed"].astype(bool)
     hold = analysis.hold(t, closed, col["valve_energy"], col["air_mass_used"], col["valve_power"] == 0.0)
     stats = getattr(getattr(plant_block, "obj", None), "stats", {})
-    fp = scene.params.finger
-    payload = None
-    if fp.payload_mass > 0.0 and fp.payload_diameter > 0.0:
-        payload = {"mass_g": fp.payload_mass * 1e3, "held": bool(col["payload_held"][-1]), "slip_mm": None,
-                   "model": "static friction between the pads (reduced-order finger)"}
     return {
         "scene": {"name": scene.name, "file": str(scene.path), "plant": scene.plant, "finger": scene.finger},
         "run": {"sim_time_s": float(t[-1] - t[0]), "wall_time_s": wall, "cpu_time_s": cpu,
@@ -197,19 +211,40 @@ def summarize(scene, t, columns, wall, cpu, plant_block, numerics):
         "snap": snap,
         "gap": {"open_mm": float(col["finger_gap"][0] * 1e3),
                 "closed_mm": float(col["finger_gap"][-1] * 1e3) if closed[-1] else None,
-                "model_open_mm": model.gap_open * 1e3, "model_closed_mm": model.gap_closed * 1e3,
-                "model_leave_mm": model.gap_leave * 1e3,
-                "band_mm": band * 1e3},
+                "model_open_mm": ref["gap_open"] * 1e3, "model_closed_mm": ref["gap_closed"] * 1e3,
+                "model_leave_mm": ref["gap_leave"] * 1e3, "band_mm": band * 1e3},
         "hold": hold,
-        "payload": payload,
+        "payload": payload_section(scene, col),
         "energy": {"valve_energy_J": float(col["valve_energy"][-1]),
                    "air_mass_used_mg": float(col["air_mass_used"][-1] * 1e6)},
-        "model": {"snap_pressure_kPa": model.snap_pressure() / 1e3,
+        "model": {"snap_pressure_kPa": ref["snap_pressure"] / 1e3,
                   "supply_pressure_kPa": (scene.params.env.supply_pressure
                                           - scene.params.env.atmosphere_pressure) / 1e3},
         "numerics": {"method": numerics.method, "step_s": numerics.step,
                      "macro_step_s": scene.macro_step, **{k: _plain(v) for k, v in stats.items()}},
     }
+
+
+def payload_section(scene, col):
+    """The summary's payload block (None without a payload); capacity_g is filled by `hcm capacity` only.
+
+    pymunk fingers: held = at the end the payload is off the table, touched by a pad, and has slipped less than the
+    scene's slip limit relative to the base since the lift began. Reduced-order finger: static friction
+    ``2 mu F >= m g`` between the pads at the end, no slip model.
+    """
+    fp = scene.params.finger
+    if scene.finger == "pymunk":
+        if scene.payload is None:
+            return None
+        slip = float(col["payload_slip"][-1])
+        held = bool(col["payload_held"][-1]) and abs(slip) < scene.slip_limit
+        return {"mass_g": scene.payload.mass * 1e3, "held": held, "slip_mm": slip * 1e3, "capacity_g": None,
+                "kind": scene.payload.kind, "squeeze_N": float(col["squeeze_force"][-1])}
+    if fp.payload_mass > 0.0 and fp.payload_diameter > 0.0:
+        return {"mass_g": fp.payload_mass * 1e3, "held": bool(col["payload_held"][-1]), "slip_mm": None,
+                "capacity_g": None, "kind": "cylinder (static friction, reduced-order finger)",
+                "squeeze_N": float(col["squeeze_force"][-1])}
+    return None
 
 
 def _plain(v):

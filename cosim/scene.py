@@ -100,6 +100,38 @@ PAD_KEYS = {
 PAYLOAD_KEYS = {
     "diameter_mm": _num("payload_diameter", 1e-3, 0.0, 1e3),
     "mass_g": _num("payload_mass", 1e-3, 0.0, 1e5),
+    # pymunk fingers only (plant_models.payload.PayloadParams)
+    "kind": _choice("kind", ("tape_roll", "cylinder", "box")),
+    "inner_diameter_mm": _num("inner_diameter", 1e-3, 0.0, 1e3),
+    "width_mm": _num("width", 1e-3, 0.0, 1e3, lo_open=True),
+    "height_mm": _num("height", 1e-3, 0.0, 1e3, lo_open=True),
+    "centred": Key("centred", bool),
+}
+PAYLOAD_ROM_FIELDS = ("payload_diameter", "payload_mass")
+CHAIN_KEYS = {
+    "segments": _num("N", 1.0, 4, 512, kind=int),
+    "imperfection_rad": _num("imperfection", 1.0, 0.0, 0.1),
+    "seed": _num("seed", 1.0, 0, 2 ** 31, kind=int),
+    "loss_factor": _num("loss_factor", 1.0, 0.0, 1.0),
+    "step_ms": _num("dt", 1e-3, 0.0, 10.0, lo_open=True),
+    "pad_thickness_mm": _num("pad_thickness", 1e-3, 0.0, 10.0),
+    "pad_extent": _num("pad_extent", 1.0, 0.0, 1.0, lo_open=True),
+}
+TABLE_KEYS = {
+    "friction": _num("friction", 1.0, 0.0, 10.0),
+    "clearance_mm": _num("clearance", 1e-3, 0.0, 100.0),
+}
+LIFT_KEYS = {
+    "t_start_s": _num("t_start", 1.0, 0.0, 3600.0),
+    "speed_mm_per_s": _num("speed", 1e-3, 0.0, 1e4, lo_open=True),
+    "distance_mm": _num("distance", 1e-3, 0.0, 1e4),
+    "slip_limit_mm": _num("slip_limit", 1e-3, 0.0, 1e3, lo_open=True),
+}
+MOTOR_KEYS = {
+    "push_N": _num("force", 1.0, 0.0, 100.0),
+    "push_over_snap_force": _num("push_over_snap_force", 1.0, 0.0, 100.0),
+    "on_s": _num("t_on", 1.0, 0.0, 3600.0),
+    "off_s": _num("t_off", 1.0, 0.0, 3600.0),
 }
 NUMERICS_KEYS = {
     "method": _choice("method", METHODS),
@@ -129,7 +161,8 @@ COMMAND_KEYS = {"t_s": _num("t", 1.0, 0.0, 3600.0), **{name: _num(name, 1.0, 0.0
 SECTIONS = {
     "supply": SUPPLY_KEYS, "atmosphere": ATMOSPHERE_KEYS, "chamber": CHAMBER_KEYS,
     "release_chamber": CHAMBER_KEYS, "ribbon": RIBBON_KEYS, "pads": PAD_KEYS, "payload": PAYLOAD_KEYS,
-    "numerics": NUMERICS_KEYS, "valves": None, "commands": None,
+    "numerics": NUMERICS_KEYS, "chain": CHAIN_KEYS, "table": TABLE_KEYS, "lift": LIFT_KEYS, "motor": MOTOR_KEYS,
+    "valves": None, "commands": None,
 }
 VALVES = ("inlet", "exhaust", "release_inlet", "release_exhaust")
 
@@ -156,6 +189,11 @@ class Scene:
     macro_step: float
     commands: tuple = ()
     error_estimate: bool = True      # re-run at half the step and report the difference (docs/numerics.md)
+    chain: object = None             # pymunk fingers: plant_models.pymunk_finger.ChainParams
+    payload: object = None           # pymunk fingers: plant_models.payload.PayloadParams, or None
+    table: object = None             # pymunk fingers: plant_models.payload.TableParams, or None (no table)
+    lift: object = None              # pymunk fingers: plant_models.gripper_pymunk.Lift
+    slip_limit: float = 5e-3         # m: a payload that drops more than this relative to the base is not held
     description: str = ""
     sections: frozenset = field(default_factory=frozenset)
 
@@ -230,10 +268,13 @@ def load_scene(path) -> Scene:
     ribbon_values = dict(sections["ribbon"])
     model_values = {k: ribbon_values.pop(k) for k in RIBBON_MODEL_FIELDS if k in ribbon_values}
     ribbon = _ribbon(rd, ribbon_values)
-    finger = FingerParams(ribbon=ribbon, **model_values, **sections["pads"], **sections["payload"])
+    payload_values = dict(sections["payload"])
+    rom_payload = {k: payload_values.pop(k) for k in PAYLOAD_ROM_FIELDS if k in payload_values}
+    finger = FingerParams(ribbon=ribbon, **model_values, **sections["pads"], **rom_payload)
+    motor = _motor(rd, sections["motor"], ribbon)
     params = GripperParams(
         env=env, close_chamber=ChamberParams(**sections["chamber"]),
-        release_chamber=ChamberParams(**sections["release_chamber"]), finger=finger, **valves)
+        release_chamber=ChamberParams(**sections["release_chamber"]), finger=finger, motor=motor, **valves)
     num = dict(sections["numerics"])
     macro = num.pop("macro_step", 0.5e-3)
     error_estimate = num.pop("error_estimate", True)
@@ -241,7 +282,15 @@ def load_scene(path) -> Scene:
     if numerics.step > macro:
         rd.fail("[numerics].step_ms", f"= {numerics.step * 1e3:g} must not exceed macro_step_ms ({macro * 1e3:g})")
     commands = _commands(rd, data.get("commands", []), top["duration"])
-    return Scene(name=top.get("name", path.stem), path=path, duration=top["duration"],
+    finger_kind = top.get("finger", "rom")
+    pymunk_only = [n for n in ("chain", "table", "lift") if n in data]
+    pymunk_only += ["payload." + k for k in payload_values]
+    if finger_kind == "rom" and pymunk_only:
+        rd.fail(pymunk_only[0], "is for the pymunk fingers: set finger = 'pymunk' or remove it")
+    extra = {}
+    if finger_kind == "pymunk":
+        extra = _pymunk_parts(rd, data, sections, finger, payload_values)
+    return Scene(**extra,name=top.get("name", path.stem), path=path, duration=top["duration"],
                  plant=top.get("plant", "direct"), finger=top.get("finger", "rom"), params=params,
                  numerics=numerics, macro_step=macro, commands=commands, error_estimate=error_estimate,
                  description=top.get("description", ""), sections=frozenset(data))
@@ -269,6 +318,46 @@ def _valves(rd, data):
                     f"({valve.critical_ratio:g})")
         out[name] = valve
     return out
+
+
+def _motor(rd, values, ribbon):
+    """The motor push: push_N, or push_over_snap_force times the planar snap force of the ribbon."""
+    from plant_models.gripper import MotorPush
+    from plant_models.ribbon import snap_force
+    if not values:
+        return MotorPush()
+    if ("force" in values) == ("push_over_snap_force" in values):
+        rd.fail("[motor]", "needs exactly one of push_N and push_over_snap_force")
+    force = values.get("force", values.get("push_over_snap_force", 0.0) * snap_force(ribbon))
+    motor = MotorPush(force=force, t_on=values.get("t_on", 0.0), t_off=values.get("t_off", math.inf))
+    if motor.t_off <= motor.t_on:
+        rd.fail("[motor].off_s", f"= {motor.t_off!r} must be after on_s ({motor.t_on!r})")
+    return motor
+
+
+def _pymunk_parts(rd, data, sections, finger, payload_values):
+    """ChainParams, PayloadParams, TableParams and Lift of a pymunk scene."""
+    from plant_models.errors import ModelConfigError
+    from plant_models.gripper_pymunk import Lift
+    from plant_models.payload import PayloadParams, TableParams
+    from plant_models.pymunk_finger import ChainParams
+
+    chain = ChainParams(pad_friction=finger.friction, **sections["chain"])
+    payload = None
+    if finger.payload_mass > 0.0:
+        payload = PayloadParams(mass=finger.payload_mass, outer_diameter=finger.payload_diameter or 0.030,
+                                **payload_values)
+    try:
+        chain.validate()
+        if payload is not None:
+            payload.validate()
+    except ModelConfigError as exc:
+        rd.fail("[chain]/[payload]", str(exc))
+    table = TableParams(**sections["table"]) if "table" in data else None
+    lift_values = dict(sections["lift"])
+    slip_limit = lift_values.pop("slip_limit", 5e-3)
+    return {"chain": chain, "payload": payload, "table": table, "lift": Lift(**lift_values),
+            "slip_limit": slip_limit}
 
 
 def _ribbon(rd, values):

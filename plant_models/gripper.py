@@ -37,8 +37,9 @@ OUTPUTS = {  # name: (unit, description)
     "finger_gap": ("m", "gap between the fingers' pads at their middles"),
     "finger_deflection": ("m", "ribbon middle deflection from its chord, + toward open"),
     "finger_velocity": ("m/s", "rate of finger_deflection"),
-    "finger_closed": ("1", "finger within the closed band (docs/architecture.md)"),
+    "finger_closed": ("1", "the ribbon's middle is past its chord, in the closed well (docs/architecture.md)"),
     "finger_open": ("1", "finger within the open band"),
+    "pad_contact": ("1", "a pad touches the other finger or the payload"),
     "squeeze_force": ("N", "pad contact force on one finger"),
     "push_force": ("N", "bending units' net force on one ribbon's middle, + toward open"),
     "air_mass_used": ("kg", "air mass drawn from the supply"),
@@ -53,6 +54,21 @@ OUTPUTS = {  # name: (unit, description)
 
 
 @dataclass(frozen=True)
+class MotorPush:
+    """A motor pushing the ribbon's middle closed with a constant force (the paper's motor-driven gripper, III.B).
+
+    ``force`` (N, > 0 closes) acts from ``t_on`` to ``t_off`` (s); replaces the pneumatic units' push.
+    """
+
+    force: float = 0.0
+    t_on: float = 0.0
+    t_off: float = math.inf
+
+    def at(self, t):
+        return self.force if self.t_on <= t < self.t_off else 0.0
+
+
+@dataclass(frozen=True)
 class GripperParams:
     """Everything the plant needs (SI). Defaults: the paper's pneumatic gripper at 150 kPa gauge supply."""
 
@@ -64,6 +80,7 @@ class GripperParams:
     release_inlet: ValveParams = field(default_factory=ValveParams)
     release_exhaust: ValveParams = field(default_factory=ValveParams)
     finger: FingerParams = field(default_factory=FingerParams)
+    motor: MotorPush = field(default_factory=MotorPush)
     state_band: float = 0.05     # open/closed band, fraction of the open-to-closed gap stroke (docs/architecture.md)
 
     @property
@@ -115,7 +132,7 @@ class GripperModel:
         y = self.openings(t)
         c = self.close.evaluate(x[P_C], x[M_C], self.w_close_rest - x[Q1], -x[V1], y[0], y[1])
         r = self.release.evaluate(x[P_R], x[M_R], x[Q1] - self.w_release_rest, x[V1], y[2], y[3])
-        F = r.force - c.force
+        F = r.force - c.force - self.params.motor.at(t)
         a1, a2, J = self.finger.accelerations(x[Q1], x[Q2], x[V1], x[V2], F)
         return c, r, F, a1, a2, J
 
@@ -181,7 +198,7 @@ class GripperModel:
         env, finger = self.params.env, self.finger
         g = finger.gap(x[Q1])
         squeeze = finger.contact(x[Q1], x[V1])[0]
-        closed = g <= self.gap_closed + self.band()
+        closed = x[Q1] < 0.0
         payload = self.params.finger.payload_mass > 0.0 and self.params.finger.payload_diameter > 0.0
         out = {
             "chamber_pressure": x[P_C] - env.atmosphere_pressure,
@@ -191,6 +208,7 @@ class GripperModel:
             "finger_deflection": x[Q1],
             "finger_velocity": x[V1],
             "finger_closed": bool(closed),
+            "pad_contact": bool(g < finger.contact_gap),
             "finger_open": bool(g >= self.gap_open - self.band()),
             "squeeze_force": squeeze,
             "push_force": F,

@@ -465,6 +465,7 @@ class PymunkFingers:
             wall = pymunk.Segment(self.base, (0.0, 0.01), (0.0, -ribbon.length), 0.0)
             wall.friction = 0.0       # the mirror plane: the two middles move together, no sliding between them
             space.add(wall)
+            self.mirror_wall = wall
         self.payload = None
         self.table = None
         if payload is not None:
@@ -538,6 +539,26 @@ class PymunkFingers:
         if self._slip_ref is None or self.payload is None:
             return 0.0
         return float(self._slip_ref[1] - self.payload_position[1])
+
+    def pads_touch(self):
+        """Whether a finger's pad touches the other finger (or its mirror plane) or the payload now."""
+        others = {id(getattr(self, "mirror_wall", None))}
+        if self.payload is not None:
+            others.add(id(self.payload.shape))
+        if len(self.fingers) == 2:
+            others |= {id(s) for s in self.fingers[1].shapes}
+        touching = [False]
+
+        def check(arb):
+            touching[0] = touching[0] or any(id(s) in others for s in arb.shapes)
+        for body in self.fingers[0].bodies:
+            body.each_arbiter(check)
+            if touching[0]:
+                return True
+        if self.payload is not None and len(self.fingers) == 2:   # the second finger on the payload
+            for body in self.fingers[1].bodies:
+                body.each_arbiter(check)
+        return touching[0]
 
     @property
     def payload_held(self):

@@ -49,7 +49,7 @@ def test_missing_scene_file(tmp_path):
 def test_scene_values_convert_to_si():
     s = load_scene(ROOT / "scenes" / "pneumatic_snap.toml")
     assert s.params.env.supply_pressure - s.params.env.atmosphere_pressure == pytest.approx(150e3)
-    assert s.numerics.step == pytest.approx(1e-4) and s.macro_step == pytest.approx(5e-4)
+    assert s.numerics.step == pytest.approx(2.5e-4) and s.macro_step == pytest.approx(5e-4)
     assert s.commands[0].t == pytest.approx(0.1) and s.commands[0].values == {"inlet_valve_cmd": 1.0}
 
 
