@@ -188,7 +188,7 @@ class TelemetryView:
         self.stream = stream
         self.live = stream.isatty()
         self._drawn_rows = 0
-        self._last_draw = 0.0
+        self._last_draw = float("-inf")
         self._last_state = None
 
     def update(self, snapshot, event=None):

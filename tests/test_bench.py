@@ -8,6 +8,7 @@ times in these tests are exact multiples of the tick; one test runs the same aga
 
 import collections
 import dataclasses
+import io
 import json
 import math
 import os
@@ -686,3 +687,34 @@ def test_scripted_rig_run_is_reproducible_under_faults(tmp_path):
     # which it sends every 100 ms, so its last count may lag by the frames since then)
     telemetry = result["telemetry"]
     assert 0 < telemetry["rx_rejected_crc"] + telemetry["fw_rejected_corrupt"] <= corrupted
+
+
+class FakeTerminal(io.StringIO):
+    def isatty(self):
+        return True
+
+
+def test_telemetry_view_redraws_a_table_on_a_terminal_and_prints_lines_otherwise(monkeypatch):
+    from controller.cli_bench import TelemetryView
+
+    snaps = [bench.Snapshot(time=0.01 * k, state=s, closing_pressure=1e3 * k, release_pressure=0.0)
+             for k, s in enumerate(["OPEN", "OPEN", "INFLATING", "HOLDING"])]
+    clock = iter(range(100))  # wall clock in whole seconds: every update is due for a redraw
+    monkeypatch.setattr("controller.cli_bench.time.monotonic", lambda: float(next(clock)))
+    term = FakeTerminal()
+    view = TelemetryView(term)
+    for snap in snaps:
+        view.update(snap)
+    view.update(snaps[-1], "send RELEASE")
+    rows = len(snaps[-1].table_rows())
+    text = term.getvalue()
+    assert text.count(f"\x1b[{rows}F\x1b[J") == len(snaps)  # each redraw and the event line erase the table first
+    assert text.endswith("send RELEASE\n")
+    assert "closing_pressure_kPa" in text and "HOLDING" in text
+    plain = io.StringIO()
+    view = TelemetryView(plain)
+    for snap in snaps:
+        view.update(snap)
+    lines = plain.getvalue().splitlines()
+    assert [line.split()[1] for line in lines] == ["state=OPEN", "state=INFLATING", "state=HOLDING"]
+    assert "\x1b" not in plain.getvalue()
