@@ -17,6 +17,7 @@ package as project files; in the FMU it is the top-level module ``fmu_slave`` be
 """
 
 import json
+import math
 import os
 import sys
 from dataclasses import replace
@@ -78,6 +79,10 @@ FIELDS = {
     "air_density": ("kg/m3", "air density for the ribbon's drag", 0.0, 100.0, False),
     "drag_coefficient": ("1", "drag coefficient of the ribbon", 0.0, 10.0, False),
     "state_band": ("1", "open/closed band, fraction of the open-to-closed gap stroke", 0.0, 0.5, True),
+    # motor push (plant_models/gripper.py MotorPush), the motor-driven gripper's actuator
+    "force": ("N", "constant force on the ribbon's middle, > 0 closes", -1e3, 1e3, False),
+    "t_on": ("s", "time the push starts", 0.0, math.inf, False),
+    "t_off": ("s", "time the push ends (inf: never)", 0.0, math.inf, False),
     # the plant's integrator (plant_models/gripper.py Numerics)
     "method": (None, "integration method", ("sdirk2", "rk4", "scipy")),
     "step": ("s", "internal integration step", 0.0, 0.1, True),
@@ -93,7 +98,7 @@ PREFIXES = {
     "release_inlet": ("release_inlet_", "release chamber inlet valve "),
     "release_exhaust": ("release_exhaust_", "release chamber exhaust valve "),
     "finger": ("finger_", "finger pair: "), "finger.ribbon": ("ribbon_", "ribbon: "),
-    "numerics": ("integrator_", "plant "),
+    "numerics": ("integrator_", "plant "), "motor": ("motor_", "motor push: "),
 }
 NAME_OVERRIDES = {"finger.payload_mass": "payload_mass", "finger.payload_diameter": "payload_diameter",
                   "numerics.step": "internal_step"}
