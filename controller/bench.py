@@ -230,7 +230,8 @@ class Snapshot:
     def csv_row(self):
         """One row of ``telemetry.csv`` (kPa in the named columns)."""
         return {
-            "time_s": f"{self.time:.6f}", "rx_timestamp": f"{self.rx_timestamp:.6f}", "state": self.state, "fault": self.fault,
+            "time_s": f"{self.time:.6f}", "rx_timestamp": f"{self.rx_timestamp:.6f}",
+            "state": self.state, "fault": self.fault,
             "closing_pressure_kPa": f"{self.closing_pressure / 1e3:.2f}",
             "release_pressure_kPa": f"{self.release_pressure / 1e3:.2f}",
             "valve0": self.valves[0], "valve1": self.valves[1], "valve2": self.valves[2], "valve3": self.valves[3],
@@ -520,7 +521,7 @@ class BenchController:
         return Transition(request, start, target, self.clock.now(), repeats)
 
     def _prepare(self):
-        """Drop what is queued, wait for fresh telemetry; clear a fault the session may clear (BenchParams.reset_faults).
+        """Drop what is queued, wait for fresh telemetry, clear a fault the session may clear (``reset_faults``).
 
         Returns the RESET_FAULT transition, if one was needed, as a 0- or 1-tuple."""
         self.service()
@@ -602,7 +603,8 @@ class BenchController:
     def _with_telemetry(self, message, signals, timestamp, lost):
         choice = lambda name: str(message.get_signal_by_name(name).choices.get(signals[name], signals[name]))  # noqa
         return dataclasses.replace(
-            self._state, time=self.clock.now() - self._t0, rx_timestamp=timestamp, state=choice("State"), fault=choice("FaultCode"),
+            self._state, time=self.clock.now() - self._t0, rx_timestamp=timestamp,
+            state=choice("State"), fault=choice("FaultCode"),
             closing_pressure=float(signals["ClosingPressure"]), release_pressure=float(signals["ReleasePressure"]),
             valves=(signals["ClosingInletValve"], signals["ClosingExhaustValve"], signals["ReleaseInletValve"],
                     signals["ReleaseExhaustValve"]),
