@@ -84,17 +84,25 @@ def capacity(ribbon: RibbonParams, chain: ChainParams, payload: PayloadParams,
         r = grasp_and_lift(ribbon, chain, replace(payload, mass=m), protocol)
         trials.append(r)
         return r.held
+    return largest_held(held, m_low, m_high, tol), trials
+
+
+def largest_held(held, m_low, m_high, tol):
+    """Largest m in [m_low, m_high] with held(m), by geometric bisection to a ratio 1 + tol (held monotone).
+
+    0 if even m_low is not held; m_high if it is held.
+    """
     if not held(m_low):
-        return 0.0, trials
+        return 0.0
     if held(m_high):
-        return m_high, trials
+        return m_high
     while m_high / m_low > 1.0 + tol:
         m = math.sqrt(m_low * m_high)
         if held(m):
             m_low = m
         else:
             m_high = m
-    return m_low, trials
+    return m_low
 
 
 def payload_summary(result: GraspResult, capacity_kg=None):

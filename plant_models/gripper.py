@@ -19,7 +19,7 @@ from plant_models.chamber import ChamberParams, ChamberRates, Environment
 from plant_models.constants import R_AIR
 from plant_models.errors import PlantNumericalError, UnstableStepError
 from plant_models.finger_rom import FingerParams, RomFinger
-from plant_models.valve import ValveActuator, ValveParams
+from plant_models.valve import ValveActuator, command_index, ValveParams
 
 RK4_SAFETY = 0.8   # fraction of RK4's linearised stability limit that a step may use (the Jacobian changes within it)
 
@@ -253,13 +253,7 @@ class GripperPlant:
     # ---- ports -----------------------------------------------------------------------------------------------
     def set_input(self, name, value):
         """Command a valve (0..1) from the current time on."""
-        try:
-            i = INPUTS.index(name)
-        except ValueError:
-            raise KeyError(f"unknown plant input {name!r}; inputs are {', '.join(INPUTS)}") from None
-        value = float(value)
-        if not 0.0 <= value <= 1.0 or math.isnan(value):
-            raise ValueError(f"{name} = {value} is outside 0..1")
+        i, value = command_index(INPUTS, name, value)
         self.valves[i].command(self.time, value)
         self._opening_cache.clear()
         self._out = None

@@ -20,7 +20,7 @@ from plant_models.chamber import ChamberRates
 from plant_models.constants import R_AIR
 from plant_models.errors import ModelConfigError, PlantNumericalError
 from plant_models.gripper import INPUTS, OUTPUTS, GripperParams, Numerics
-from plant_models.valve import ValveActuator
+from plant_models.valve import ValveActuator, command_index
 
 PSTATE = ("p_close", "m_close", "p_release", "m_release", "m_supplied", "m_vented")
 PYMUNK_OUTPUTS = {**OUTPUTS,
@@ -74,13 +74,7 @@ class PymunkGripperPlant:
 
     # ---- ports -----------------------------------------------------------------------------------------------
     def set_input(self, name, value):
-        try:
-            i = INPUTS.index(name)
-        except ValueError:
-            raise KeyError(f"unknown plant input {name!r}; inputs are {', '.join(INPUTS)}") from None
-        value = float(value)
-        if not 0.0 <= value <= 1.0:
-            raise ValueError(f"{name} = {value} is outside 0..1")
+        i, value = command_index(INPUTS, name, value)
         self.valves[i].command(self.time, value)
         self._out = None
 

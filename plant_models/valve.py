@@ -38,6 +38,18 @@ def drive_level(p: ValveParams, u, t):
     return 1.0 if phase < u else 0.0
 
 
+def command_index(inputs, name, value):
+    """Index of plant input ``name`` in ``inputs`` and its value as a float in 0..1; KeyError / ValueError else."""
+    try:
+        i = inputs.index(name)
+    except ValueError:
+        raise KeyError(f"unknown plant input {name!r}; inputs are {', '.join(inputs)}") from None
+    value = float(value)
+    if not 0.0 <= value <= 1.0:        # also refuses NaN
+        raise ValueError(f"{name} = {value} is outside 0..1")
+    return i, value
+
+
 class ValveActuator:
     """The stateful part of a valve: command history (for the dead time), opening y, coil energy (J)."""
 

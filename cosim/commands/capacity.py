@@ -7,7 +7,6 @@ fingers pinch a light roll out upward, like a squeezed seed, so the search start
 and every trial listed under ``capacity.trials``, plus that trial's timeseries.csv and plot.png.
 """
 
-import math
 import sys
 from dataclasses import replace
 
@@ -46,17 +45,9 @@ def bisect_capacity(scene, m_low, m_high, tol, run):
             best = (m, result)
         return p["held"]
 
-    if not held(m_low):
-        return 0.0, trials, None
-    if held(m_high):
-        return m_high, trials, best[1]
-    while m_high / m_low > 1.0 + tol:
-        m = math.sqrt(m_low * m_high)
-        if held(m):
-            m_low = m
-        else:
-            m_high = m
-    return m_low, trials, best[1]
+    from plant_models.grasp import largest_held
+    capacity = largest_held(held, m_low, m_high, tol)
+    return capacity, trials, None if best is None else best[1]
 
 
 def main(args):
