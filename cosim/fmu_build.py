@@ -44,15 +44,18 @@ SI_UNITS = {
     "m2": {"m": 2},
     "kg/m3": {"kg": 1, "m": -3},
     "rad": {"rad": 1},
+    "m/s2": {"m": 1, "s": -2},
 }
 
 
-def build(script, out_dir, project_files=(), variables=None, outputs_feed_through=True, resources=None):
+def build(script, out_dir, project_files=(), variables=None, outputs_feed_through=True, resources=None,
+          can_get_and_set_state=True):
     """Build an FMU from a pythonfmu slave script and patch its model description; return the FMU's path.
 
     ``variables`` maps variable names to ``(unit, description)``; ``outputs_feed_through=False`` declares that no
     output depends directly on an input; ``resources`` maps extra file names to text shipped in resources/.
-    The FMU can get and set its state (the slave must save and restore its whole state itself).
+    With ``can_get_and_set_state`` the FMU declares fmi2GetFMUstate/SetFMUstate (the slave must then save and
+    restore its whole state itself).
     """
     from pythonfmu import FmuBuilder
 
@@ -67,7 +70,7 @@ def build(script, out_dir, project_files=(), variables=None, outputs_feed_throug
             extra.append(Path(tmp) / name)
         try:
             fmu = FmuBuilder.build_FMU(script, dest=out_dir, project_files=[*map(Path, project_files), *extra],
-                                       canGetAndSetFMUstate=True)
+                                       canGetAndSetFMUstate=can_get_and_set_state)
         finally:  # pythonfmu puts the script's folder on sys.path and imports it as a top-level module
             sys.path[:] = saved_path
             sys.modules.pop(module, None)
@@ -146,19 +149,30 @@ def build_fmu(out_dir, finger="rom"):
         raise ConfigError(str(exc)) from exc
     package = Path(plant_models.__file__).parent
     fmu = build(Path(fmu_slave.__file__), out_dir, project_files=[package], variables=fmu_slave.variable_table(spec),
-                outputs_feed_through=False, resources={fmu_slave.OPTIONS_FILE: json.dumps(spec, indent=1)})
+                outputs_feed_through=False, resources={fmu_slave.OPTIONS_FILE: json.dumps(spec, indent=1)},
+                can_get_and_set_state=spec["can_get_and_set_state"])
     target = Path(out_dir) / "GripperPlant.fmu"
     if fmu.resolve() != target.resolve():
         shutil.move(fmu, target)
     return target
 
 
-def plant_fmu_block(path, name="plant", params=None, numerics=None, parameters=None):
+def fmu_spec(path):
+    """The interface spec a GripperPlant.fmu was built with (resources/gripper_fmu.json)."""
+    from plant_models import fmu_slave
+
+    with zipfile.ZipFile(path) as z:
+        return json.loads(z.read(f"resources/{fmu_slave.OPTIONS_FILE}"))
+
+
+def plant_fmu_block(path, name="plant", params=None, numerics=None, chain=None, parameters=None, **unsupported):
     """A master block over a built GripperPlant.fmu.
 
-    ``params`` / ``numerics`` (a ``GripperParams`` / ``Numerics``, e.g. from a scene) become FMU parameter values;
-    a plant that differs in a field the FMU does not expose is refused. ``parameters`` (FMU names, SI values, supply
-    gauge) are applied on top.
+    ``params`` / ``numerics`` / ``chain`` (a ``GripperParams`` / ``Numerics`` / ``ChainParams``, e.g. from a scene;
+    ``chain`` for an FMU built with the pymunk fingers) become FMU parameter values; a plant that differs in a field
+    the FMU does not expose is refused. ``parameters`` (FMU names, SI values, supply gauge) are applied on top. Other
+    keyword arguments name plant parts the FMU cannot take (``payload=``, ``table=``, ``lift=``): any that is not
+    None is refused.
     """
     from cosim.blocks import FmuBlock
     from plant_models import fmu_slave
@@ -166,10 +180,23 @@ def plant_fmu_block(path, name="plant", params=None, numerics=None, parameters=N
 
     if not Path(path).is_file():
         raise InterfaceError(f"FMU {str(path)!r} does not exist; build it with `hcm fmu build --out DIR`")
+    never = {"lift": lambda lift: lift.t_start == math.inf}    # a lift that never starts is no lift
+    given = [key for key, value in unsupported.items()
+             if value is not None and not never.get(key, lambda _: False)(value)]
+    if given:
+        raise ConfigError(f"plant = 'fmu': {given[0]} is not allowed with the FMU plant (GripperPlant.fmu takes "
+                          f"no {given[0]}); use plant = 'direct'")
+    finger = fmu_spec(path)["finger"]
+    if finger == "pymunk" and chain is None:
+        from plant_models.pymunk_finger import ChainParams
+
+        chain = ChainParams()
+    if finger != "pymunk" and chain is not None:
+        raise ConfigError(f"plant = 'fmu': chain is given but {Path(path).name} was built with finger = {finger!r}")
     values = {}
-    if params is not None or numerics is not None:
+    if params is not None or numerics is not None or chain is not None:
         try:
-            values = fmu_slave.fmu_parameters(params or GripperParams(), numerics or Numerics())
+            values = fmu_slave.fmu_parameters(params or GripperParams(), numerics or Numerics(), chain)
         except ValueError as exc:
             raise ConfigError(f"plant = 'fmu': {exc}") from exc
     values.update(parameters or {})

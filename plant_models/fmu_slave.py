@@ -83,6 +83,20 @@ FIELDS = {
     "force": ("N", "constant force on the ribbon's middle, > 0 closes", -1e3, 1e3, False),
     "t_on": ("s", "time the push starts", 0.0, math.inf, False),
     "t_off": ("s", "time the push ends (inf: never)", 0.0, math.inf, False),
+    # the pymunk chain (plant_models/pymunk_finger.py ChainParams), FMUs built with --finger pymunk
+    "N": ("1", "segments per ribbon (even)", 4, 1024, False),
+    "imperfection": ("rad", "peak of the stress-free angle imperfection", 0.0, 0.1, False),
+    "seed": ("1", "seed of the imperfection's shape", 0, 2 ** 31 - 1, False),
+    "dt": ("s", "forced pymunk step (0: the stable step)", 0.0, 1e-2, False),
+    "step_safety": ("1", "pymunk step as a fraction of 1/omega_max", 0.0, 1.0, True),
+    "pad_thickness": ("m", "silicone coating per side", 0.0, 0.1, False),
+    "pad_friction": ("1", "pad-payload friction coefficient", 0.0, 10.0, False),
+    "pad_extent": ("1", "coated part of the ribbon, fraction of 2 l", 0.0, 1.0, True),
+    "gravity": ("m/s2", "gravity along -y of the world", 0.0, 100.0, False),
+    "collision_slop": ("m", "allowed contact overlap", 0.0, 1e-2, False),
+    "iterations": ("1", "pymunk solver iterations", 1, 1000, False),
+    "energy_limit": ("1", "blow-up threshold, multiple of the energy budget", 1.0, 1e6, False),
+    "check_interval": ("s", "time between whole-chain checks", 0.0, 1.0, True),
     # the plant's integrator (plant_models/gripper.py Numerics)
     "method": (None, "integration method", ("sdirk2", "rk4", "scipy")),
     "step": ("s", "internal integration step", 0.0, 0.1, True),
@@ -98,7 +112,7 @@ PREFIXES = {
     "release_inlet": ("release_inlet_", "release chamber inlet valve "),
     "release_exhaust": ("release_exhaust_", "release chamber exhaust valve "),
     "finger": ("finger_", "finger pair: "), "finger.ribbon": ("ribbon_", "ribbon: "),
-    "numerics": ("integrator_", "plant "), "motor": ("motor_", "motor push: "),
+    "numerics": ("integrator_", "plant "), "motor": ("motor_", "motor push: "), "chain": ("chain_", "pymunk chain: "),
 }
 NAME_OVERRIDES = {"finger.payload_mass": "payload_mass", "finger.payload_diameter": "payload_diameter",
                   "numerics.step": "internal_step"}
@@ -113,9 +127,9 @@ INPUT_DESCRIPTIONS = {
 
 # --- build time: the interface from the plant itself --------------------------------------------------------------
 def check_finger(finger):
-    """Raise ValueError if this plant cannot be built with ``finger`` ("rom" or "pymunk")."""
-    if finger != "rom":
-        raise ValueError(f"finger = {finger!r}: GripperPlant offers only the reduced-order finger ('rom') so far")
+    """Raise ValueError unless ``finger`` is "rom" (GripperPlant) or "pymunk" (PymunkGripperPlant)."""
+    if finger not in FINGER_REQUIREMENTS:
+        raise ValueError(f"finger = {finger!r} is not allowed: one of {', '.join(FINGER_REQUIREMENTS)}")
 
 
 def _leaves(obj, path=()):
@@ -135,15 +149,18 @@ def _set(obj, path, value):
     return replace(obj, **{path[0]: _set(getattr(obj, path[0]), path[1:], value)})
 
 
-def parameter_table(params, numerics):
-    """{FMU name: (path, kind, unit, description, value, limits)} for every leaf of ``params`` and ``numerics``.
+def parameter_table(params, numerics, chain=None):
+    """{FMU name: (path, kind, unit, description, value, limits)} for every leaf of ``params``, ``numerics`` and
+    (pymunk fingers) ``chain``.
 
-    ``path`` starts with "numerics" for Numerics fields; ``value`` is SI with the supply pressure gauge; ``limits``
-    is (low, high, low excluded) for numbers, the tuple of choices for strings. A field missing from ``FIELDS`` is
-    not exposed (and :func:`fmu_parameters` then refuses a plant that changes it).
+    ``path`` starts with "numerics" / "chain" for those; ``value`` is SI with the supply pressure gauge and a chain
+    ``dt`` of None as 0; ``limits`` is (low, high, low excluded) for numbers, the tuple of choices for strings. A field
+    missing from ``FIELDS`` is not exposed (and :func:`fmu_parameters` then refuses a plant that changes it).
     """
     table = {}
-    leaves = [(p, v) for p, v in _leaves(params)] + [(("numerics",) + p, v) for p, v in _leaves(numerics)]
+    leaves = list(_leaves(params)) + [(("numerics",) + p, v) for p, v in _leaves(numerics)]
+    if chain is not None:
+        leaves += [(("chain",) + p, 0.0 if p == ("dt",) and v is None else v) for p, v in _leaves(chain)]
     for path, value in leaves:
         info = FIELDS.get(path[-1])
         if info is None or not isinstance(value, (bool, int, float, str)):
@@ -158,51 +175,65 @@ def parameter_table(params, numerics):
     return table
 
 
-def fmu_parameters(params, numerics):
-    """The FMU parameter values (SI, supply gauge) that reproduce ``params`` and ``numerics``.
+def fmu_parameters(params, numerics, chain=None):
+    """The FMU parameter values (SI, supply gauge) that reproduce ``params``, ``numerics`` and ``chain``.
 
     Raises ValueError naming the fields that cannot be expressed as FMU parameters, since an FMU given the rest would
     silently run another plant.
     """
-    table = parameter_table(params, numerics)
+    table = parameter_table(params, numerics, chain)
     values = {name: row[4] for name, row in table.items()}
-    rebuilt, rebuilt_numerics = apply_parameters(values, table, type(params)(), type(numerics)())
+    blank_chain = None if chain is None else type(chain)()
+    rebuilt, rebuilt_numerics, rebuilt_chain = apply_parameters(values, table, type(params)(), type(numerics)(),
+                                                                blank_chain)
     differ = [f for f in params.__dataclass_fields__ if getattr(rebuilt, f) != getattr(params, f)]
     differ += ["numerics"] if rebuilt_numerics != numerics else []
+    differ += ["chain"] if rebuilt_chain != chain else []
     if differ:
         raise ValueError(f"plant parameters in {', '.join(differ)} cannot all be expressed as FMU parameters")
     return values
 
 
-def apply_parameters(values, table, params, numerics):
-    """(params, numerics) with the FMU parameter ``values`` written in at the paths of ``table``."""
+def apply_parameters(values, table, params, numerics, chain=None):
+    """(params, numerics, chain) with the FMU parameter ``values`` written in at the paths of ``table``."""
+    roots = {"numerics": numerics, "chain": chain}
     for name, value in values.items():
-        path = table[name][0]
+        path = list(table[name][0])
         if path == ["env", "supply_pressure"]:
             value = value + params.env.atmosphere_pressure
-        if path[0] == "numerics":
-            numerics = _set(numerics, path[1:], value)
+        if path == ["chain", "dt"] and value == 0.0:
+            value = None
+        if path[0] in roots:
+            roots[path[0]] = _set(roots[path[0]], path[1:], value)
         else:
             params = _set(params, path, value)
-    return params, numerics
+    return params, roots["numerics"], roots["chain"]
 
 
 def interface_spec(finger="rom"):
-    """The FMU's variables, taken from GripperPlant / GripperParams (runs where the plant imports)."""
+    """The FMU's variables, taken from the plant itself (runs where the plant imports)."""
     from plant_models.gripper import GripperParams, GripperPlant, Numerics
 
     check_finger(finger)
-    params, numerics = GripperParams(), Numerics()
-    plant = GripperPlant(params, numerics)
+    params, numerics, chain = GripperParams(), Numerics(), None
+    if finger == "pymunk":
+        from plant_models.gripper_pymunk import PymunkGripperPlant
+        from plant_models.pymunk_finger import ChainParams
+
+        chain = ChainParams()
+        plant = PymunkGripperPlant(params, numerics, chain)
+    else:
+        plant = GripperPlant(params, numerics)
     initial = plant.outputs()
     outputs = {name: ["Boolean" if isinstance(initial[name], bool) else "Real", unit, description,
                       initial[name] if isinstance(initial[name], bool) else float(initial[name])]
                for name, (unit, description) in plant.OUTPUTS.items()}
     return {
         "finger": finger,
+        "can_get_and_set_state": finger == "rom",   # the pymunk space cannot be restored bit-exactly
         "requirements": list(REQUIREMENTS + FINGER_REQUIREMENTS[finger]),
         "inputs": {name: ["1", INPUT_DESCRIPTIONS.get(name, name)] for name in plant.INPUTS},
-        "parameters": {name: list(row) for name, row in parameter_table(params, numerics).items()},
+        "parameters": {name: list(row) for name, row in parameter_table(params, numerics, chain).items()},
         "outputs": outputs,
     }
 
@@ -325,7 +356,14 @@ class GripperPlant(Fmi2Slave):
     def make_plant(self, values):
         """A GripperPlant from the FMU parameter values (SI; supply pressure gauge)."""
         g = self.gripper
-        params, numerics = apply_parameters(values, self.spec["parameters"], g.GripperParams(), g.Numerics())
+        if self.spec["finger"] == "pymunk":
+            from plant_models.gripper_pymunk import PymunkGripperPlant
+            from plant_models.pymunk_finger import ChainParams
+
+            params, numerics, chain = apply_parameters(values, self.spec["parameters"], g.GripperParams(),
+                                                       g.Numerics(), ChainParams())
+            return PymunkGripperPlant(params, numerics, chain, t0=self.start_time)
+        params, numerics, _ = apply_parameters(values, self.spec["parameters"], g.GripperParams(), g.Numerics())
         return g.GripperPlant(params, numerics, t0=self.start_time)
 
     def do_step(self, current_time, step_size):

@@ -330,9 +330,56 @@ def test_hcm_fmu_build_command(tmp_path, capsys):
     assert args.func(args) == 0
     assert (tmp_path / "out" / "GripperPlant.fmu").is_file()
     assert "no problems" in capsys.readouterr().out
-    args = parser.parse_args(["fmu", "build", "--finger", "pymunk", "--out", str(tmp_path / "p")])
-    with pytest.raises(ConfigError, match=r"finger = 'pymunk': GripperPlant offers only the reduced-order finger"):
-        args.func(args)
+    with pytest.raises(SystemExit):                     # argparse: exit 2 with the allowed choices
+        parser.parse_args(["fmu", "build", "--finger", "beam"])
+
+
+def test_pymunk_finger_fmu_matches_the_in_process_pymunk_plant(tmp_path):
+    # `--finger pymunk`: the same chambers and valves with the pymunk chain fingers (PymunkGripperPlant). Pymunk is
+    # deterministic for the same inputs, so the FMU under the master reproduces the in-process plant to 1e-9; the FMU
+    # says honestly that it cannot roll back (the pymunk space cannot be restored bit-exactly), and a chain changed in
+    # the scene reaches it as parameters.
+    from dataclasses import replace
+
+    from cosim.fmu_build import plant_fmu_block
+    from plant_models.gripper_pymunk import Lift, PymunkGripperPlant
+    from plant_models.pymunk_finger import ChainParams
+
+    fmu_path = build_fmu(tmp_path, finger="pymunk")
+    assert validate(fmu_path) == []
+    md = read_model_description(str(fmu_path))
+    assert not md.coSimulation.canGetAndSetFMUstate
+    assert {"payload_slip", "payload_height", "chain_N"} <= {v.name for v in md.modelVariables}
+    chain = replace(ChainParams(), imperfection=2e-3)
+    p, numerics = GripperParams(), Numerics()
+    settings = MasterSettings(step=H, stop_time=0.15, record=("plant.chamber_pressure", "plant.finger_gap"))
+
+    def run(plant_block):
+        d = Diagram()
+        d.add(PythonBlock("cmd", ValveScheduleAt(0.02), sample_time=H))
+        d.add(plant_block)
+        d.connect("cmd.inlet", "plant.inlet_valve_cmd")
+        for port in ("exhaust_valve_cmd", "release_inlet_valve_cmd", "release_exhaust_valve_cmd"):
+            d.connect("cmd.closed", f"plant.{port}")
+        return Master(d, settings).run()
+
+    r_fmu = run(plant_fmu_block(fmu_path, params=p, numerics=numerics, chain=chain, lift=Lift()))
+    r_py = run(PythonBlock("plant", PymunkGripperPlant(p, numerics, chain)))
+    for name in ("plant.chamber_pressure", "plant.finger_gap"):
+        scale = np.max(np.abs(r_py[name]))
+        np.testing.assert_allclose(r_fmu[name], r_py[name], rtol=1e-9, atol=1e-9 * scale)
+    assert r_py["plant.finger_gap"][-1] < 0.1 * r_py["plant.finger_gap"][0]      # it snapped closed
+    with pytest.raises(ConfigError, match=r"plant = 'fmu': payload is not allowed with the FMU plant"):
+        plant_fmu_block(fmu_path, params=p, payload=object())
+
+
+class ValveScheduleAt(ValveSchedule):
+    def __init__(self, t_open):
+        super().__init__()
+        self.t_open = t_open
+
+    def output(self, name):
+        return (1.0 if self.t >= self.t_open - 1e-12 else 0.0) if name == "inlet" else 0.0
 
 
 def test_input_out_of_range_is_logged_and_refused(fmu, caplog):
