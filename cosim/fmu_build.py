@@ -187,10 +187,9 @@ def plant_fmu_block(path, name="plant", params=None, numerics=None, chain=None, 
         raise ConfigError(f"plant = 'fmu': {given[0]} is not allowed with the FMU plant (GripperPlant.fmu takes "
                           f"no {given[0]}); use plant = 'direct'")
     finger = fmu_spec(path)["finger"]
-    if finger == "pymunk" and chain is None:
-        from plant_models.pymunk_finger import ChainParams
-
-        chain = ChainParams()
+    if finger == "pymunk" and chain is None and (params is not None or numerics is not None):
+        raise ConfigError(f"plant = 'fmu': {Path(path).name} has the pymunk fingers: give chain= (the scene's "
+                          f"ChainParams) with params, or the chain's defaults would silently replace the scene's")
     if finger != "pymunk" and chain is not None:
         raise ConfigError(f"plant = 'fmu': chain is given but {Path(path).name} was built with finger = {finger!r}")
     values = {}
