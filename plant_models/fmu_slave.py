@@ -250,9 +250,14 @@ def variable_table(spec):
     return table
 
 
-def _import_plant():
+def _import_plant(finger):
+    """plant_models.gripper, after importing everything the finger model needs (so a missing one shows here)."""
     from plant_models import gripper
 
+    if finger == "pymunk":
+        import pymunk  # noqa: F401  (imported lazily by the plant; a missing pymunk must be reported now)
+
+        from plant_models import gripper_pymunk  # noqa: F401
     return gripper
 
 
@@ -294,7 +299,7 @@ class GripperPlant(Fmi2Slave):
                                             variability=Fmi2Variability.continuous, initial=Fmi2Initial.exact,
                                             getter=getter))
         try:
-            self.gripper = _import_plant()
+            self.gripper = _import_plant(self.spec["finger"])
         except ImportError as exc:
             self._fail(f"GripperPlant FMU: the plant model cannot be imported in this Python ({sys.executable}, "
                        f"{sys.version.split()[0]}): {exc}. Install the FMU's dependencies into it: "
