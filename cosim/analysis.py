@@ -45,24 +45,32 @@ def snap(t, gap, pressure, gap_leave, contact):
 
 
 def hold(t, closed, energy, air_mass, valves_off):
-    """The stretch at the end of the run in which every valve coil is off, if the finger was closed when it began.
+    """The longest stretch in which every valve coil is off and that begins with the finger closed.
 
-    Returns None when the run does not end so; else its start, duration, the valve energy and supply air spent in
-    it, and whether the finger stayed closed throughout (holding without energy).
+    Returns None when there is none; else its start, duration, the valve energy and supply air spent in it, and
+    whether the finger stayed closed throughout (holding without energy).
     """
     off = np.asarray(valves_off, dtype=bool)
     closed = np.asarray(closed, dtype=bool)
-    if not off[-1]:
+    best = None
+    i, n = 0, len(off)
+    while i < n:
+        if not off[i]:
+            i += 1
+            continue
+        j = i
+        while j + 1 < n and off[j + 1]:
+            j += 1
+        if closed[i] and t[j] > t[i] and (best is None or t[j] - t[i] > t[best[1]] - t[best[0]]):
+            best = (i, j)
+        i = j + 1
+    if best is None:
         return None
-    i = len(off) - 1
-    while i > 0 and off[i - 1]:
-        i -= 1
-    if not closed[i] or t[-1] <= t[i]:
-        return None
+    i, j = best
     return {
         "t_start_s": float(t[i]),
-        "duration_s": float(t[-1] - t[i]),
-        "energy_J": float(energy[-1] - energy[i]),
-        "air_mass_mg": float((air_mass[-1] - air_mass[i]) * 1e6),
-        "closed_throughout": bool(closed[i:].all()),
+        "duration_s": float(t[j] - t[i]),
+        "energy_J": float(energy[j] - energy[i]),
+        "air_mass_mg": float((air_mass[j] - air_mass[i]) * 1e6),
+        "closed_throughout": bool(closed[i:j + 1].all()),
     }

@@ -28,6 +28,8 @@ def write_results(out_dir, result, extra_files=()):
         write_json(tmp / "summary.json", result.summary)
         from cosim.plot import plot_run
         plot_run(tmp / "plot.png", result)
+        if getattr(result, "can_log", None):
+            shutil.copyfile(result.can_log, tmp / Path(result.can_log).name)
         for name, writer in extra_files:
             writer(tmp / name)
         if out_dir.exists():

@@ -33,6 +33,8 @@ class RunResult:
     columns: dict             # name -> (unit, array), SI
     summary: dict
     scene: object
+    can_log: str = None       # the CAN log written during the run (a temporary file until write_results)
+    _log_dir: object = None   # keeps that temporary directory alive
 
 
 class Progress:
@@ -103,8 +105,12 @@ def run_scene(scene, progress=None):
     ``numerics.error_estimate`` reports the difference (docs/numerics.md).
     """
     progress = sys.stderr.isatty() if progress is None else progress
-    t, columns, wall, cpu, plant = _simulate(scene, scene.numerics, progress, "run")
+    log_dir = tempfile.TemporaryDirectory(prefix="hcm-can-") if scene.can is not None else None
+    can_log = None if log_dir is None else f"{log_dir.name}/{scene.can.log}"
+    t, columns, wall, cpu, plant, can_summary = _simulate(scene, scene.numerics, progress, "run", can_log)
     summary = summarize(scene, t, columns, wall, cpu, plant, scene.numerics)
+    if can_summary is not None:
+        summary["can"] = can_summary
     if scene.error_estimate:
         finer = halved(scene.numerics)
         fine_scene = scene
@@ -112,11 +118,11 @@ def run_scene(scene, progress=None):
             from dataclasses import replace
             fine_scene = replace(scene, chain=replace(scene.chain, step_safety=scene.chain.step_safety / 2.0,
                                                       dt=None if scene.chain.dt is None else scene.chain.dt / 2.0))
-        t2, columns2, wall2, cpu2, plant2 = _simulate(fine_scene, finer, progress, "error check")
+        t2, columns2, wall2, cpu2, plant2, _ = _simulate(fine_scene, finer, progress, "error check")
         summary2 = summarize(scene, t2, columns2, wall2, cpu2, plant2, finer)
         summary["numerics"]["error_estimate"] = error_estimate(scene.numerics, columns, summary, columns2,
                                                                summary2, cpu2)
-    return RunResult(t, columns, summary, scene)
+    return RunResult(t, columns, summary, scene, can_log, log_dir)
 
 
 def halved(numerics):
@@ -153,24 +159,41 @@ def error_estimate(numerics, cols, summary, cols_fine, summary_fine, cpu_fine):
     }
 
 
-def _simulate(scene, numerics, progress, label):
-    """One pass of the scene with the given numerics: (time, columns, wall s, cpu s, plant block)."""
+def _simulate(scene, numerics, progress, label, can_log=None):
+    """One pass of the scene with the given numerics: (time, columns, wall s, cpu s, plant block, can summary).
+
+    A scene with [can] gets the firmware, bench and bus blocks (cosim.can_scene) driving the plant's valves;
+    otherwise the [[commands]] schedule drives them. ``can_log``: path of the CAN log to write.
+    """
     diagram = Diagram()
     workdir = tempfile.TemporaryDirectory(prefix="hcm-fmu-") if scene.plant == "fmu" else None
     plant = diagram.add(build_plant_block(scene, numerics, workdir and workdir.name))
-    diagram.add(PythonBlock("schedule", Schedule(scene.commands, INPUTS)))
-    for name in INPUTS:
-        diagram.connect(f"schedule.{name}", f"plant.{name}")
+    can_blocks, order = None, None
+    if scene.can is not None:
+        from cosim.can_scene import CanBlocks
+        can_blocks = CanBlocks(scene.can, diagram, can_log)
+        source, order = "firmware", list(CanBlocks.ORDER)
+    else:
+        diagram.add(PythonBlock("schedule", Schedule(scene.commands, INPUTS)))
+        for name in INPUTS:
+            diagram.connect(f"schedule.{name}", f"plant.{name}")
+        source = "schedule"
     bar = None
     if progress:
         bar = Progress(scene.duration, label)
         diagram.add(PythonBlock("progress", bar))
+        order = order and order + ["progress"]
     recorded = [n for n in plant.outputs if n in RECORDED or n.startswith("payload_")]
-    record = [f"plant.{n}" for n in recorded] + [f"schedule.{n}" for n in INPUTS]
-    settings = MasterSettings(step=scene.macro_step, stop_time=scene.duration, record=record)
+    record = [f"plant.{n}" for n in recorded] + [f"{source}.{n}" for n in INPUTS]
+    record += ["firmware.firmware_state"] if can_blocks else []
+    settings = MasterSettings(step=scene.macro_step, stop_time=scene.duration, record=record,
+                              gauss_seidel_order=tuple(order) if order else None)
     wall0, cpu0 = time.perf_counter(), time.process_time()
+    can_summary = None
     try:
         result = Master(diagram, settings).run()
+        if can_blocks is not None:
+            can_summary = can_blocks.summary(scene.can.log)
     except PlantNumericalError as exc:
         raise NumericalError(f"{scene.path}: {exc}") from exc
     finally:
@@ -178,15 +201,19 @@ def _simulate(scene, numerics, progress, label):
             bar.close()
         if workdir is not None:
             workdir.cleanup()
+        if can_blocks is not None:
+            can_blocks.close()
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     columns = {}
     units = getattr(getattr(plant, "obj", None), "OUTPUTS", OUTPUTS)
     for name in recorded:
         columns[name] = (units[name][0], np.asarray(result[f"plant.{name}"], dtype=float))
     for name in INPUTS:
-        columns[name] = ("1", np.asarray(result[f"schedule.{name}"], dtype=float))
+        columns[name] = ("1", np.asarray(result[f"{source}.{name}"], dtype=float))
+    if can_blocks is not None:
+        columns["firmware_state"] = ("1", np.asarray(result["firmware.firmware_state"], dtype=float))
     _check_finite(scene, result.time, columns)
-    return result.time, columns, wall, cpu, plant
+    return result.time, columns, wall, cpu, plant, can_summary
 
 
 def _check_finite(scene, t, columns):

@@ -36,6 +36,8 @@ class Key:
     choices: tuple = ()
 
     def allowed(self):
+        if self.kind is list:
+            return "an array of times in s, each >= 0"
         if self.choices:
             return "one of " + ", ".join(repr(c) for c in self.choices)
         if self.kind is bool:
@@ -127,6 +129,21 @@ LIFT_KEYS = {
     "distance_mm": _num("distance", 1e-3, 0.0, 1e4),
     "slip_limit_mm": _num("slip_limit", 1e-3, 0.0, 1e3, lo_open=True),
 }
+CAN_KEYS = {
+    "bitrate": _num("bitrate", 1.0, 10_000, 1_000_000, kind=int),
+    "seed": _num("seed", 1.0, 0, 2 ** 31, kind=int),
+    "log": _choice("log", ("can.asc", "can.blf", "can.log")),
+    "drop_probability": _num("drop_probability", 1.0, 0.0, 1.0),
+    "latency_ms": _num("latency_s", 1e-3, 0.0, 1000.0),
+    "jitter_ms": _num("jitter_s", 1e-3, 0.0, 1000.0),
+    "corrupt_probability": _num("corrupt_probability", 1.0, 0.0, 1.0),
+    "corrupt_mode": _choice("corrupt_mode", ("undetected", "crc_error")),
+}
+BENCH_KEYS = {
+    "grasp_at_s": Key("GRASP", list),
+    "release_at_s": Key("RELEASE", list),
+    "abort_at_s": Key("ABORT", list),
+}
 MOTOR_KEYS = {
     "push_N": _num("force", 1.0, 0.0, 100.0),
     "push_over_snap_force": _num("push_over_snap_force", 1.0, 0.0, 100.0),
@@ -162,7 +179,7 @@ SECTIONS = {
     "supply": SUPPLY_KEYS, "atmosphere": ATMOSPHERE_KEYS, "chamber": CHAMBER_KEYS,
     "release_chamber": CHAMBER_KEYS, "ribbon": RIBBON_KEYS, "pads": PAD_KEYS, "payload": PAYLOAD_KEYS,
     "numerics": NUMERICS_KEYS, "chain": CHAIN_KEYS, "table": TABLE_KEYS, "lift": LIFT_KEYS, "motor": MOTOR_KEYS,
-    "valves": None, "commands": None,
+    "can": CAN_KEYS, "bench": BENCH_KEYS, "valves": None, "commands": None,
 }
 VALVES = ("inlet", "exhaust", "release_inlet", "release_exhaust")
 
@@ -194,6 +211,7 @@ class Scene:
     table: object = None             # pymunk fingers: plant_models.payload.TableParams, or None (no table)
     lift: object = None              # pymunk fingers: plant_models.gripper_pymunk.Lift
     slip_limit: float = 5e-3         # m: a payload that drops more than this relative to the base is not held
+    can: object = None               # cosim.can_scene.CanScene when the scene has a [can] table
     description: str = ""
     sections: frozenset = field(default_factory=frozenset)
 
@@ -223,6 +241,12 @@ class _Reader:
         self.fail(f"{where}.{name}" if where else name, f"unknown key{hint}")
 
     def value(self, where, value, key: Key):
+        if key.kind is list:
+            ok = isinstance(value, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                 and math.isfinite(v) and v >= 0 for v in value)
+            if not ok:
+                self.fail(where, f"= {value!r} must be {key.allowed()}")
+            return [float(v) for v in value]
         if key.kind is bool:
             if not isinstance(value, bool):
                 self.fail(where, f"= {value!r} must be {key.allowed()}")
@@ -290,6 +314,10 @@ def load_scene(path) -> Scene:
     extra = {}
     if finger_kind == "pymunk":
         extra = _pymunk_parts(rd, data, sections, finger, payload_values)
+    if "can" in data:
+        extra["can"] = _can(rd, sections, commands, top["duration"])
+    elif "bench" in data:
+        rd.fail("[bench]", "needs a [can] table: the bench talks to the firmware over CAN")
     return Scene(**extra,name=top.get("name", path.stem), path=path, duration=top["duration"],
                  plant=top.get("plant", "direct"), finger=top.get("finger", "rom"), params=params,
                  numerics=numerics, macro_step=macro, commands=commands, error_estimate=error_estimate,
@@ -358,6 +386,20 @@ def _pymunk_parts(rd, data, sections, finger, payload_values):
     slip_limit = lift_values.pop("slip_limit", 5e-3)
     return {"chain": chain, "payload": payload, "table": table, "lift": Lift(**lift_values),
             "slip_limit": slip_limit}
+
+
+def _can(rd, sections, commands, duration):
+    """The CAN scene: network settings and the bench's schedule (the firmware drives the valves, not [[commands]])."""
+    from cosim.can_scene import CanScene
+    if commands:
+        rd.fail("[[commands]]", "a scene with [can] has its valves driven by the firmware; use [bench] times")
+    values = dict(sections["can"])
+    net = {k: values.pop(k) for k in ("bitrate", "seed", "log") if k in values}
+    schedule = sorted((t, request) for request, times in sections["bench"].items() for t in times)
+    late = [t for t, _ in schedule if t > duration]
+    if late:
+        rd.fail("[bench]", f"a request at {late[0]!r} s is after the scene's end (duration_s = {duration!r})")
+    return CanScene(faults=values, schedule=tuple(schedule), **net)
 
 
 def _ribbon(rd, values):

@@ -1,0 +1,45 @@
+"""can_grasp_release end to end: bench -> CAN -> firmware -> valves -> plant FMU, and back as telemetry."""
+
+import can
+import pytest
+
+from hil_tests.conftest import ROOT
+
+SCENE = ROOT / "scenes" / "can_grasp_release.toml"
+
+
+def test_bench_grasps_holds_without_energy_and_releases(run_scene):
+    s, out = run_scene(SCENE)
+    states = [state for _, state in s["can"]["bench_states"]]
+    assert states[states.index("OPEN"):] == ["OPEN", "INFLATING", "SNAPPED", "HOLDING", "RELEASING", "OPEN"]
+    times = dict((state, t) for t, state in reversed(s["can"]["bench_states"]))
+    assert 0.1 < times["INFLATING"] < 0.12            # the GRASP at 0.1 s, after frame and loop latency
+    assert s["snap"]["triggered"] and s["snap"]["t_start_s"] > 0.1
+    hold = s["hold"]
+    assert hold["closed_throughout"] and hold["duration_s"] > 2.0
+    assert hold["energy_J"] == 0.0
+    # the valves' lag leaves them ~e^-100 open long after closing: the vented chamber's residual flow is round-off
+    assert abs(hold["air_mass_mg"]) < 1e-9 * s["energy"]["air_mass_used_mg"]
+    assert s["gap"]["closed_mm"] is None              # released: open at the end
+    assert s["can"]["firmware_state"] == "OPEN" and s["can"]["firmware_fault"] == "NONE"
+
+
+def test_can_log_reads_back_frame_for_frame_and_matches_the_statistics(run_scene):
+    s, out = run_scene(SCENE)
+    bus = s["can"]["bus"]
+    frames = list(can.ASCReader(str(out / "can.asc")))
+    assert len(frames) == bus["frames"] > 0
+    ids = {f.arbitration_id for f in frames}
+    assert {0x100, 0x110, 0x200} <= ids               # command, heartbeat, telemetry (firmware_py/hcm_gripper.dbc)
+    # bus load: wire time over elapsed, each 8-byte frame at most ~270 us at 500 kbit/s
+    assert 0.0 < bus["bus_load"] < len(frames) * 270e-6 / bus["elapsed_s"]
+    assert all(b.timestamp >= a.timestamp for a, b in zip(frames, frames[1:]))
+
+
+def test_same_seed_gives_a_byte_identical_can_log(run_scene, tmp_path):
+    _, first = run_scene(SCENE)
+    text = SCENE.read_text().replace("duration_s = 3.6", "duration_s = 3.6\n")   # another cache key, same scene
+    again = tmp_path / "again.toml"
+    again.write_text(text)
+    _, second = run_scene(again)
+    assert (first / "can.asc").read_bytes() == (second / "can.asc").read_bytes()
