@@ -244,12 +244,21 @@ def summarize(scene, t, columns, wall, cpu, plant_block, numerics):
         "payload": payload_section(scene, col),
         "energy": {"valve_energy_J": float(col["valve_energy"][-1]),
                    "air_mass_used_mg": float(col["air_mass_used"][-1] * 1e6)},
-        "model": {"snap_pressure_kPa": ref["snap_pressure"] / 1e3,
+        "model": {"finger": scene.finger, **_fingers_simulated(plant_block),
+                  "snap_pressure_kPa": ref["snap_pressure"] / 1e3,
                   "supply_pressure_kPa": (scene.params.env.supply_pressure
                                           - scene.params.env.atmosphere_pressure) / 1e3},
         "numerics": {"method": numerics.method, "step_s": numerics.step,
                      "macro_step_s": scene.macro_step, **{k: _plain(v) for k, v in stats.items()}},
     }
+
+
+def _fingers_simulated(plant_block):
+    """How many fingers the plant simulated: the reduced-order pair is mirrored by construction."""
+    fingers = getattr(getattr(plant_block, "obj", None), "fingers", None)
+    if fingers is None:
+        return {"fingers_simulated": 1, "mirrored": True}
+    return {"fingers_simulated": len(fingers.fingers), "mirrored": bool(fingers.mirrored)}
 
 
 def payload_section(scene, col):

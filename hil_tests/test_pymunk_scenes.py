@@ -14,6 +14,7 @@ def test_motor_finger_snaps_within_the_papers_measured_time(run_scene):
     s, _ = run_scene(SCENES / "motor_snap.toml")
     assert s["snap"]["triggered"] is True
     assert 45.8 - 6.7 <= s["snap"]["duration_ms"] <= 45.8 + 6.7
+    assert s["model"]["mirrored"] is True and s["model"]["fingers_simulated"] == 1   # symmetric: one, mirrored
     est = s["numerics"]["error_estimate"]
     assert est["triggered_agrees"] and est["snap_duration_ms"] < 1.0     # the number is resolved, not noise
 
@@ -21,6 +22,7 @@ def test_motor_finger_snaps_within_the_papers_measured_time(run_scene):
 def test_pneumatic_gripper_picks_and_holds_the_44_g_tape_roll(run_scene):
     s, _ = run_scene(SCENES / "pneumatic_pick_tape.toml")
     p = s["payload"]
+    assert s["model"]["mirrored"] is False and s["model"]["fingers_simulated"] == 2
     assert p["mass_g"] == 44.0 and p["held"] is True
     assert abs(p["slip_mm"]) < 1.0 and p["capacity_g"] is None
     hold = s["hold"]
