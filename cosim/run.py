@@ -79,7 +79,9 @@ def build_plant_block(scene, numerics, workdir):
     if scene.plant == "fmu":
         from cosim.fmu_build import build_fmu, plant_fmu_block
         fmu = build_fmu(workdir, finger=scene.finger)
-        return plant_fmu_block(fmu, params=scene.params, numerics=numerics)
+        return plant_fmu_block(fmu, params=scene.params, numerics=numerics,
+                               chain=scene.chain if scene.finger == "pymunk" else None,
+                               payload=scene.payload, table=scene.table, lift=scene.lift)
     if scene.finger == "pymunk":
         from plant_models.gripper_pymunk import PymunkGripperPlant
         plant = PymunkGripperPlant(scene.params, numerics, scene.chain, scene.payload, scene.table, scene.lift)
