@@ -1,0 +1,61 @@
+"""`hcm tune [--scene SCENE] [--target-kPa P] [--phase-margin-deg M] [--write CONFIG]`: the firmware's PI gains.
+
+Linearises the scene's plant (default: the default gripper) at the target pressure, designs the PI loop with
+python-control (controller/tuning.py) and prints gains and margins; ``--write`` writes a copy of the firmware's
+config.json with ``pi_kp`` and ``pi_ki`` replaced (flash it with the firmware, or point the rig at it).
+"""
+
+import json
+import sys
+
+
+def add_parser(sub):
+    p = sub.add_parser("tune", help="design the firmware's PI pressure gains (python-control)",
+                       description="Design pi_kp / pi_ki for the firmware's pressure loop from the plant model.")
+    p.add_argument("--scene", metavar="SCENE", help="take the plant parameters from this scene file")
+    p.add_argument("--target-kPa", type=float, default=120.0, dest="target_kPa",
+                   help="operating point, closing-chamber gauge pressure in kPa (default 120)")
+    p.add_argument("--phase-margin-deg", type=float, default=60.0, help="phase margin, deg (default 60)")
+    p.add_argument("--write", metavar="CONFIG", help="write firmware_py/config.json with the tuned gains here")
+    p.set_defaults(func=main)
+    return p
+
+
+def main(args):
+    from dataclasses import replace
+
+    from controller.tuning import TuningSpec, report, tune
+    from cosim.errors import ConfigError
+    from firmware_py import config as fw_config
+    from plant_models.gripper import GripperParams
+
+    params = GripperParams()
+    if args.scene:
+        from cosim.scene import load_scene
+        params = load_scene(args.scene).params
+    supply = (params.env.supply_pressure - params.env.atmosphere_pressure) / 1e3
+    if not 0.0 < args.target_kPa < supply:
+        raise ConfigError(f"--target-kPa {args.target_kPa:g}: must be > 0 and below the supply ({supply:g} kPa)")
+    if not 10.0 <= args.phase_margin_deg <= 85.0:
+        raise ConfigError(f"--phase-margin-deg {args.phase_margin_deg:g}: allowed 10..85")
+    cfg = fw_config.load_config()
+    spec = replace(TuningSpec(), target=args.target_kPa * 1e3, phase_margin_deg=args.phase_margin_deg,
+                   loop_period=cfg.loop_period, filter_tau=cfg.filter_tau, lead=cfg.valve_delay + cfg.filter_tau)
+    try:
+        result = tune(params, spec)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    print(report(result, spec))
+    if args.write:
+        with open(fw_config.default_path()) as f:
+            values = json.load(f)
+        values.update(result.config_values())
+        fw_config.Config(values)                      # the firmware's own check of every key
+        try:
+            with open(args.write, "w") as f:
+                json.dump(values, f, indent=2)
+                f.write("\n")
+        except OSError as exc:
+            raise ConfigError(f"--write {args.write}: {exc.strerror}") from None
+        print(f"wrote {args.write}", file=sys.stderr)
+    return 0

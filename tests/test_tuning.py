@@ -1,0 +1,71 @@
+"""PI tuning with python-control: the linearisation against the plant, the margins, and the real firmware loop."""
+
+import math
+
+import can
+import numpy as np
+import pytest
+
+from controller.tuning import TuningSpec, loop_delay, plant_gain, tune
+from plant_models.gripper import M_C, P_C, GripperParams, GripperPlant, Numerics
+from plant_models.valve import ValveParams
+
+
+def test_plant_gain_is_the_plants_own_pressure_rate():
+    """K against the stepped plant: a rigidly blocked unit, inlet opened fully at 120 kPa, dp/dt over 20 us."""
+    instant = ValveParams(time_constant=0.0, dead_time=0.0)
+    params = GripperParams(inlet=instant)
+    plant = GripperPlant(params, Numerics(step=1e-6))
+    V = params.close_chamber.dead_volume + params.close_chamber.wall_compliance * 120e3
+    plant.x[P_C] = params.env.atmosphere_pressure + 120e3
+    plant.x[M_C] = plant.x[P_C] * V / (287.05 * 293.15)
+    p0 = plant.x[P_C]
+    plant.set_input("inlet_valve_cmd", 1.0)
+    plant.do_step(0.0, 2e-5)
+    assert (plant.x[P_C] - p0) / 2e-5 == pytest.approx(plant_gain(params, 120e3), rel=1e-2)
+
+
+def test_designed_loop_has_the_asked_phase_margin():
+    import control
+    for pm in (45.0, 60.0):
+        r = tune(spec=TuningSpec(phase_margin_deg=pm))
+        assert r.phase_margin_deg == pytest.approx(pm, abs=1.0)    # Pade (order 3) vs exact delay
+        assert r.gain_margin > 1.0
+        assert np.all(np.real(control.poles(control.feedback(r.loop, 1))) < 0)   # the closed loop is stable
+        assert r.kp > 0 and r.ki == pytest.approx(r.kp * 0.25 * r.crossover)
+    assert 20 * math.log10(tune().gain_margin) > 6.0              # the default 60 deg design: > 6 dB as well
+    # more phase margin, lower crossover
+    assert tune(spec=TuningSpec(phase_margin_deg=45)).crossover > tune(spec=TuningSpec(phase_margin_deg=60)).crossover
+
+
+def test_delay_adds_dead_time_pwm_and_sampling():
+    params = GripperParams()
+    assert loop_delay(params, TuningSpec()) == pytest.approx(1e-3 + 0.5 / 200 + 1.5e-3)
+
+
+def test_tuned_gains_hold_the_target_with_the_real_firmware_on_the_rig():
+    """The firmware in PI mode with the tuned gains inflates to 120 kPa on the simulated rig (plant, HAL, CAN):
+    it reaches HOLDING, and the pressure overshoots the target by less than the firmware's HOLD band (8 kPa)."""
+    from controller.bench import BenchController, BenchParams
+    from cosim.rig import SimulatedRig
+    from firmware_py import config as fw
+
+    r = tune()
+    rig = SimulatedRig(firmware_config=fw.load_config(overrides=r.config_values()), plant_step=1e-3)
+    bus = can.Bus(interface="hcmsim", channel="rig0", network=rig.network)
+    trace = []
+    step = rig.step
+
+    def recording_step():
+        step()
+        trace.append((rig.plant.output("chamber_pressure"), rig.firmware.state_name()))
+    rig.step = recording_step
+    try:
+        BenchController(bus, clock=rig, params=BenchParams(mode="PI", closing_target=120e3)).grasp()
+    finally:
+        bus.shutdown()
+        rig.close()
+    states = [s for _, s in trace]
+    assert "HOLDING" in states
+    inflating = np.array([p for p, s in trace if s in ("INFLATING", "SNAPPED")])
+    assert inflating.max() < 120e3 + 8e3
