@@ -300,21 +300,16 @@ class GripperPlant:
         if self.numerics.method == "rk4":
             self._advance_rk4(t, h)
             return
-        model, rtol = self.model, self.numerics.rtol
-        todo = [(t, h)]
-        while todo:
-            ts, hs = todo.pop(0)
-            try:
-                x, iters, _ = ig.sdirk2_step(model.rhs, model.jacobian, ts, self.x, hs, model.atol, rtol)
-                self._check_bounds(ts + hs, x)
-            except ig.ConvergenceError as exc:
-                if hs < 1e-9:
-                    raise PlantNumericalError(f"{exc}; still at a step of {hs:.3g} s") from exc
-                self.stats["halvings"] += 1
-                todo[:0] = [(ts, hs / 2), (ts + hs / 2, hs / 2)]
-                continue
-            self.stats["newton_iterations"] += iters
-            self._commit(ts + hs, x)
+        model = self.model
+        steps = ig.sdirk2_halving(model.rhs, model.jacobian, t, self.x, h, model.atol, self.numerics.rtol,
+                                  check=self._check_bounds)
+        try:
+            for t_end, x, iters, halvings in steps:
+                self.stats["newton_iterations"] += iters
+                self.stats["halvings"] += halvings
+                self._commit(t_end, x)
+        except ig.ConvergenceError as exc:
+            raise PlantNumericalError(str(exc)) from exc
 
     def _advance_rk4(self, t, h):
         """Explicit RK4, refused or sub-stepped beyond RK4_SAFETY times its linearised stability limit.

@@ -150,23 +150,18 @@ class PymunkGripperPlant:
         w1 = self.fingers.w
         v = (w1 - w0) / dt
         rhs, jac = self._chamber_rhs(lambda tau: w0 + (w1 - w0) * (tau - t) / dt, v)
-        todo = [(t, dt)]
-        while todo:
-            ts, hs = todo.pop(0)
-            try:
-                y, iters, _ = ig.sdirk2_step(rhs, jac, ts, self.y, hs, self.atol, self.numerics.rtol)
-            except ig.ConvergenceError as exc:
-                if hs < 1e-9:
-                    raise PlantNumericalError(f"{exc}; still at a step of {hs:.3g} s") from exc
-                self.stats["halvings"] += 1
-                todo[:0] = [(ts, hs / 2), (ts + hs / 2, hs / 2)]
-                continue
-            if not np.all(np.isfinite(y)) or y[0] <= 0.0 or y[2] <= 0.0:
-                raise PlantNumericalError(f"chamber state {y} at t={ts + hs:.6g} s: the integration blew up")
-            self.stats["newton_iterations"] += iters
-            for valve in self.valves:
-                valve.advance(ts + hs)
-            self.y = y
+        try:
+            for t_end, y, iters, halvings in ig.sdirk2_halving(rhs, jac, t, self.y, dt, self.atol,
+                                                                self.numerics.rtol):
+                if not np.all(np.isfinite(y)) or y[0] <= 0.0 or y[2] <= 0.0:
+                    raise PlantNumericalError(f"chamber state {y} at t={t_end:.6g} s: the integration blew up")
+                self.stats["newton_iterations"] += iters
+                self.stats["halvings"] += halvings
+                for valve in self.valves:
+                    valve.advance(t_end)
+                self.y = y
+        except ig.ConvergenceError as exc:
+            raise PlantNumericalError(str(exc)) from exc
         self.stats["steps"] += 1
 
     def _update_lift(self, t):

@@ -67,6 +67,32 @@ def sdirk2_step(f, jac, t, x, h, atol, rtol, max_iter=10):
     return x_new, iters, err
 
 
+def sdirk2_halving(f, jac, t, x, h, atol, rtol, check=None, min_step=1e-9):
+    """Cover [t, t + h] with SDIRK2 steps, halving a step whose Newton iteration fails or that ``check`` rejects.
+
+    Yields ``(t_end, x_new, newton_iterations, halvings)`` for each accepted sub-step in order; the caller commits
+    it (a generator, so that what the caller keeps, such as valve states, advances with the accepted steps).
+    ``check(t_end, x_new)`` may raise ConvergenceError to reject a step. Raises ConvergenceError with the last
+    reason once a step below ``min_step`` still fails.
+    """
+    todo, halvings = [(t, h)], 0
+    while todo:
+        ts, hs = todo.pop(0)
+        try:
+            x_new, iters, _ = sdirk2_step(f, jac, ts, x, hs, atol, rtol)
+            if check is not None:
+                check(ts + hs, x_new)
+        except ConvergenceError as exc:
+            if hs < min_step:
+                raise ConvergenceError(f"{exc}; still at a step of {hs:.3g} s") from exc
+            halvings += 1
+            todo[:0] = [(ts, hs / 2), (ts + hs / 2, hs / 2)]
+            continue
+        x = x_new
+        yield ts + hs, x_new, iters, halvings
+        halvings = 0
+
+
 def rk4_step(f, t, x, h):
     k1 = f(t, x)
     k2 = f(t + 0.5 * h, x + 0.5 * h * k1)
