@@ -118,6 +118,18 @@ def did_you_mean(word, choices):
     return f" (did you mean {close[0]!r}?)" if close else ""
 
 
+class Portless:
+    """Base of Python objects stepped as blocks that have no ports (observers, clocks, a bus advancing itself)."""
+
+    INPUTS = OUTPUTS = ()
+
+    def set_input(self, name, value):
+        raise KeyError(f"{type(self).__name__} has no input {name!r}")
+
+    def output(self, name):
+        raise KeyError(f"{type(self).__name__} has no output {name!r}")
+
+
 class PythonBlock(Block):
     """A block over a Python object with the stepped interface.
 

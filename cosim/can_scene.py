@@ -11,6 +11,7 @@ Only a scene with a ``[can]`` table builds these, and only then are python-can, 
 
 from dataclasses import dataclass, field
 
+from cosim.blocks import Portless
 from cosim.simhal import ADC_OUTPUTS, VALVE_INPUTS, SimHal, SimHalParams
 
 FIRMWARE_STATE = ("OPEN", "INFLATING", "SNAPPED", "HOLDING", "RELEASING", "FAULT")
@@ -74,28 +75,19 @@ class FirmwareNode:
         self.firmware.step()
 
 
-class BusNode:
+class BusNode(Portless):
     """Advances the simulated network to the end of each communication step."""
-
-    INPUTS = OUTPUTS = ()
 
     def __init__(self, network):
         self.network = network
 
-    def set_input(self, name, value):
-        raise KeyError(name)
-
-    def output(self, name):
-        raise KeyError(name)
 
     def do_step(self, t, h):
         self.network.advance_to(t + h)
 
 
-class BenchNode:
+class BenchNode(Portless):
     """controller.bench.BenchScript as a block: sends the scheduled requests, keeps the heartbeat, reads telemetry."""
-
-    INPUTS = OUTPUTS = ()
 
     def __init__(self, network, channel, schedule):
         import can
@@ -105,11 +97,6 @@ class BenchNode:
         self.bus = can.Bus(interface="hcmsim", channel=channel, network=network)
         self.script = BenchScript(BenchController(self.bus, clock=NetworkClock(network)), list(schedule))
 
-    def set_input(self, name, value):
-        raise KeyError(name)
-
-    def output(self, name):
-        raise KeyError(name)
 
     def do_step(self, t, h):
         self.script.do_step(t, h)

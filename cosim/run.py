@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from cosim import analysis
-from cosim.blocks import PythonBlock
+from cosim.blocks import Portless, PythonBlock
 from cosim.errors import NumericalError
 from cosim.master import Diagram, Master, MasterSettings
 from cosim.schedule import Schedule
@@ -37,10 +37,8 @@ class RunResult:
     _log_dir: object = None   # keeps that temporary directory alive
 
 
-class Progress:
+class Progress(Portless):
     """A port-less block that draws a one-line progress bar on stderr as simulated time advances (terminal only)."""
-
-    INPUTS = OUTPUTS = ()
 
     def __init__(self, duration, label, stream=None, interval=0.1):
         import shutil
@@ -49,11 +47,6 @@ class Progress:
         self.width = max(10, shutil.get_terminal_size().columns - len(label) - 40)
         self.start = self._last = time.perf_counter()
 
-    def set_input(self, name, value):
-        raise KeyError(name)
-
-    def output(self, name):
-        raise KeyError(name)
 
     def do_step(self, t, h):
         now = time.perf_counter()
