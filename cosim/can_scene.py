@@ -81,7 +81,6 @@ class BusNode(Portless):
     def __init__(self, network):
         self.network = network
 
-
     def do_step(self, t, h):
         self.network.advance_to(t + h)
 
@@ -96,7 +95,6 @@ class BenchNode(Portless):
 
         self.bus = can.Bus(interface="hcmsim", channel=channel, network=network)
         self.script = BenchScript(BenchController(self.bus, clock=NetworkClock(network)), list(schedule))
-
 
     def do_step(self, t, h):
         self.script.do_step(t, h)
