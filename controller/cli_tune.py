@@ -21,12 +21,17 @@ def add_parser(sub):
     return p
 
 
+def firmware_config():
+    """The firmware's shipped config.json, read as data (the firmware's code is not the controller's to import)."""
+    from importlib.resources import files
+    return json.loads((files("firmware_py") / "config.json").read_text())
+
+
 def main(args):
     from dataclasses import replace
 
     from controller.tuning import TuningSpec, report, tune
     from cosim.errors import ConfigError
-    from firmware_py import config as fw_config
     from plant_models.gripper import GripperParams
 
     params = GripperParams()
@@ -38,19 +43,17 @@ def main(args):
         raise ConfigError(f"--target-kPa {args.target_kPa:g}: must be > 0 and below the supply ({supply:g} kPa)")
     if not 10.0 <= args.phase_margin_deg <= 85.0:
         raise ConfigError(f"--phase-margin-deg {args.phase_margin_deg:g}: allowed 10..85")
-    cfg = fw_config.load_config()
+    cfg = firmware_config()
     spec = replace(TuningSpec(), target=args.target_kPa * 1e3, phase_margin_deg=args.phase_margin_deg,
-                   loop_period=cfg.loop_period, filter_tau=cfg.filter_tau, lead=cfg.valve_delay + cfg.filter_tau)
+                   loop_period=cfg["loop_period"], filter_tau=cfg["filter_tau"],
+                   lead=cfg["valve_delay"] + cfg["filter_tau"])
     try:
         result = tune(params, spec)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
     print(report(result, spec))
     if args.write:
-        with open(fw_config.default_path()) as f:
-            values = json.load(f)
-        values.update(result.config_values())
-        fw_config.Config(values)                      # the firmware's own check of every key
+        values = dict(cfg, **result.config_values())
         try:
             with open(args.write, "w") as f:
                 json.dump(values, f, indent=2)
