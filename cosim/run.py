@@ -244,8 +244,17 @@ def summarize(scene, t, columns, wall, cpu, plant_block, numerics):
                   "supply_pressure_kPa": (scene.params.env.supply_pressure
                                           - scene.params.env.atmosphere_pressure) / 1e3},
         "numerics": {"method": numerics.method, "step_s": numerics.step,
-                     "macro_step_s": scene.macro_step, **{k: _plain(v) for k, v in stats.items()}},
+                     "macro_step_s": scene.macro_step, **{k: _plain(v) for k, v in stats.items()},
+                     **_numerics_note(stats)},
     }
+
+
+def _numerics_note(stats):
+    n = stats.get("substeps_for_stability", 0)
+    if not n:
+        return {}
+    return {"note": f"explicit rk4: {n} steps were sub-stepped to stay within its stability limit "
+                    f"(docs/numerics.md)"}
 
 
 def _fingers_simulated(plant_block):

@@ -70,3 +70,20 @@ def test_a_scene_imports_only_what_it_uses(tmp_path):
 def test_scene_reference_doc_is_current():
     from cosim.scene import schema_markdown
     assert (ROOT / "docs" / "scenes.md").read_text() == schema_markdown() + "\n"
+
+
+@pytest.mark.parametrize("on_unstable", ["refuse", "substep"])
+def test_explicit_method_beyond_its_stability_is_refused_or_substepped(tmp_path, on_unstable):
+    text = DEMO.replace('method = "sdirk2"', f'method = "rk4"\non_unstable = "{on_unstable}"')
+    text = text.replace("duration_s = 0.6", "duration_s = 0.02").replace("[numerics]", "[numerics]\nerror_estimate = false")
+    text = text.split("[[commands]]")[0] + "[[commands]]\nt_s = 0.005\ninlet_valve_cmd = 1.0\n"
+    scene = tmp_path / "rk4.toml"
+    scene.write_text(text)
+    out = tmp_path / "out"
+    r = hcm("run", str(scene), "--out", str(out))
+    if on_unstable == "refuse":
+        assert r.returncode == 3 and "largest stable step is" in r.stderr and not out.exists()
+    else:
+        assert r.returncode == 0, r.stderr
+        numerics = json.loads((out / "summary.json").read_text())["numerics"]
+        assert numerics["substeps_for_stability"] > 0 and "sub-stepped" in numerics["note"]
