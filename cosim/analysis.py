@@ -25,15 +25,21 @@ def crossing(t, y, level, start=0, falling=True):
     return float(t[i - 1] + frac * (t[i] - t[i - 1])), i
 
 
-def snap(t, gap, pressure, gap_leave, contact):
-    """The snap section of the summary (SI inputs; ms and kPa out). ``contact``: pad contact at each point."""
+def snap(t, gap, pressure, gap_leave, contact, snap_pressure=None):
+    """The snap section of the summary (SI inputs; ms and kPa out). ``contact``: pad contact at each point.
+
+    ``t_snap_pressure_s``: when the closing chamber first reached the model's static snap pressure (its open well
+    vanishes then; the finger leaves it some time later, as the antisymmetric mode grows).
+    """
+    t_fold = None if snap_pressure is None else crossing(t, pressure, snap_pressure, falling=False)[0]
     t_start, i0 = crossing(t, gap, gap_leave)
     t_closed = None
     if t_start is not None:
         touching = np.flatnonzero(np.asarray(contact, dtype=bool)[i0:])
         t_closed = float(t[i0 + touching[0]]) if touching.size else None
     if t_start is None:
-        return {"triggered": False, "t_start_s": None, "duration_ms": None, "pressure_kPa": None}
+        return {"triggered": False, "t_start_s": None, "duration_ms": None, "pressure_kPa": None,
+                "t_snap_pressure_s": t_fold}
     p_start = float(np.interp(t_start, t, pressure))
     return {
         "triggered": t_closed is not None,
@@ -41,6 +47,7 @@ def snap(t, gap, pressure, gap_leave, contact):
         "t_closed_s": t_closed,
         "duration_ms": None if t_closed is None else (t_closed - t_start) * 1e3,
         "pressure_kPa": p_start / 1e3,
+        "t_snap_pressure_s": t_fold,
     }
 
 

@@ -222,7 +222,8 @@ def summarize(scene, t, columns, wall, cpu, plant_block, numerics):
     ref = static_reference(scene)
     col = {k: v for k, (_, v) in columns.items()}
     band = ref["band"]
-    snap = analysis.snap(t, col["finger_gap"], col["chamber_pressure"], ref["gap_leave"], col["pad_contact"])
+    snap = analysis.snap(t, col["finger_gap"], col["chamber_pressure"], ref["gap_leave"], col["pad_contact"],
+                         ref["snap_pressure"])
     closed = col["finger_closed"].astype(bool)
     hold = analysis.hold(t, closed, col["valve_energy"], col["air_mass_used"], col["valve_power"] == 0.0)
     stats = getattr(getattr(plant_block, "obj", None), "stats", {})

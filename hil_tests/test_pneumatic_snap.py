@@ -16,8 +16,9 @@ def test_demo_scene_snaps_and_holds_without_energy(run_scene):
     assert snap["triggered"] is True
     # it cannot leave the open well before the chamber exceeds the static fold pressure, nor above the supply
     assert model["snap_pressure_kPa"] <= snap["pressure_kPa"] <= model["supply_pressure_kPa"] * (1 + 1e-6)
-    # the inlet opens at 0.1 s; the valve's 1 ms dead time precedes any motion
-    assert snap["t_start_s"] > 0.101
+    # the inlet opens at 0.1 s; the valve's 1 ms dead time precedes any motion, and the finger leaves its well
+    # only after the chamber has passed the static snap pressure
+    assert 0.101 < snap["t_snap_pressure_s"] < snap["t_start_s"]
     assert 1.0 < snap["duration_ms"] < 100.0           # "snaps in tens of milliseconds"
     gap = s["gap"]
     assert gap["open_mm"] == pytest.approx(gap["model_open_mm"], rel=1e-9)
@@ -44,7 +45,8 @@ def test_demo_outputs_are_complete_and_finite(run_scene):
 
 def test_below_threshold_does_not_snap(run_scene):
     s, _ = run_scene(SCENES / "pneumatic_below_threshold.toml")
-    assert s["snap"] == {"triggered": False, "t_start_s": None, "duration_ms": None, "pressure_kPa": None}
+    assert s["snap"] == {"triggered": False, "t_start_s": None, "duration_ms": None, "pressure_kPa": None,
+                         "t_snap_pressure_s": None}
     assert s["model"]["supply_pressure_kPa"] < s["model"]["snap_pressure_kPa"]
     assert s["hold"] is None
 
