@@ -2,7 +2,7 @@
 
 The plant double is independent of the firmware's own model: two chambers, each a linearised fill/vent
 dp/dt = u_in (p_supply - p) / tau_fill - u_ex p / tau_vent (gauge), integrated exactly per 0.1 ms sub-step, valve
-commands applied after a pure dead time of 4 ms (Festo MH1 class, facts.md); tau = 8 ms is what a 5 cm^3 chamber
+commands applied after a pure dead time of 2 ms (the plant's MHJ10-class valve: 1 ms dead time + 1 ms lag); tau = 8 ms is what a 5 cm^3 chamber
 behind an MHJ10-class valve gives (half way to 200 kPa in ~6 ms, facts.md). The finger snaps closed when the
 closing pressure passes p_snap (85 kPa, paper: 70-100 kPa), and open when the release pressure passes
 p_snap_release; during the snap (snap_time) the snapping chamber's volume grows by snap_volume, isothermally.
@@ -29,7 +29,7 @@ S = codec.STATE_NAMES
 
 
 class PlantDouble:
-    def __init__(self, supply=150e3, tau_fill=0.008, tau_vent=0.008, delay=0.004, p_snap=85e3,
+    def __init__(self, supply=150e3, tau_fill=0.008, tau_vent=0.008, delay=0.002, p_snap=85e3,
                  p_snap_release=70e3, snap_volume=0.15, snap_time=0.04, dt=1e-4):
         self.supply, self.tau_fill, self.tau_vent, self.delay = supply, tau_fill, tau_vent, delay
         self.p_snap, self.p_snap_release = p_snap, p_snap_release
@@ -200,7 +200,7 @@ def test_full_grasp_and_release(mode):
     assert rig.entered("SNAPPED") >= closing_onset
     assert release_onset > 1.5
     # HOLDING is entered only once both chambers are vented (firmware's own reading, 1 ms filter lag and
-    # 4 ms valve dead time allowed: the plant is within the vent threshold plus one filtered step)
+    # 2 ms valve dead time allowed: the plant is within the vent threshold plus one filtered step)
     at_hold = next(row for row in rig.log if S[row[1]] == "HOLDING")
     assert at_hold[4] < rig.cfg.vent_pressure and at_hold[5] < rig.cfg.vent_pressure
     # the bench sees the same sequence in telemetry, all frames E2E valid
@@ -223,7 +223,7 @@ def test_holding_draws_no_valve_power():
     rig.run(2.6)
     assert rig.fw.state_name() == "HOLDING" and rig.plant.closed
     assert rig.hal.outputs == [0, 0, 0, 0]
-    # after the 4 ms dead time of the last command nothing is driven any more: no valve-seconds accrue
+    # after the 2 ms dead time of the last command nothing is driven any more: no valve-seconds accrue
     assert [b - a for a, b in zip(on_before, rig.plant.valve_on_time)] == pytest.approx([0, 0, 0, 0], abs=5e-3)
     assert all(row[2] == (0, 0, 0, 0) for row in rig.log if S[row[1]] == "HOLDING")
 
@@ -290,7 +290,7 @@ def test_dead_time_prediction_reduces_bang_bang_overshoot():
         rig.run(0.5)
         return max(row[4] for row in rig.log) - target
 
-    assert overshoot(0.004) < 0.8 * overshoot(0.0)
+    assert overshoot(PlantDouble().delay) < 0.8 * overshoot(0.0)
 
 
 @pytest.mark.parametrize("stop_at, state", [(0.12, "INFLATING"), (1.0, "HOLDING")])
@@ -307,7 +307,7 @@ def test_watchdog_fires_and_closes_all_valves(stop_at, state):
     fired = rig.entered("FAULT")
     assert last_heartbeat + rig.cfg.watchdog_timeout < fired <= last_heartbeat + rig.cfg.watchdog_timeout + 0.0011
     assert rig.hal.outputs == [0, 0, 0, 0]
-    # all valves closed: once the 4 ms dead time has passed both chambers are sealed (pressures frozen) and the
+    # all valves closed: once the 2 ms dead time has passed both chambers are sealed (pressures frozen) and the
     # finger keeps the state it had then
     sealed = next(row for row in rig.log if row[0] >= fired + rig.plant.delay + 0.001)
     assert (sealed[4], sealed[5]) == (rig.plant.p[0], rig.plant.p[1])
