@@ -15,24 +15,25 @@ Time comes from a *clock*: :class:`WallClock` on hardware; the simulated rig (``
 the same two methods on simulated time, so the same controller code runs against both.
 """
 
-import csv
 import dataclasses
-import json
 import math
-import os
-import pathlib
 import time
 
 import can
-import cantools
-from cantools.autosar import end_to_end
 
+from controller.clocks import NetworkClock, WallClock
+from controller.frames import (COMMAND, COUNTER_MODULO, DBC_PATH, HEARTBEAT, STATUS, TELEMETRY, CounterCheck,
+                               E2EError, FrameCodec, load_database)
+from controller.records import CSV_COLUMNS, CommandResult, Snapshot, Transition
+from controller.session_log import SessionLog
 from cosim.errors import ConfigError, InterfaceError
 
-DBC_PATH = pathlib.Path(__file__).resolve().parent.parent / "firmware_py" / "hcm_gripper.dbc"
+# re-exported: users' scripts import these from controller.bench
+__all__ = ["BenchController", "BenchParams", "BenchScript", "BenchCommandError", "SessionLog", "Snapshot",
+           "Transition", "CommandResult", "WallClock", "NetworkClock", "FrameCodec", "CounterCheck", "E2EError",
+           "load_database", "check_params", "check_cycle_request", "DBC_PATH", "CSV_COLUMNS", "COMMAND", "HEARTBEAT",
+           "TELEMETRY", "STATUS", "COUNTER_MODULO", "PROGRESS_STATES", "MAX_CYCLES"]
 
-COMMAND, HEARTBEAT, TELEMETRY, STATUS = "HCM_Command", "HCM_Heartbeat", "HCM_Telemetry", "HCM_Status"
-COUNTER_MODULO = 16  # E2E profile 2: 4-bit counter
 
 PROGRESS_STATES = {"GRASP": ("INFLATING", "SNAPPED", "HOLDING"), "RELEASE": ("RELEASING", "OPEN")}
 """States that show the firmware acting on a request (from the DBC's State choices and the firmware's state chart)."""
@@ -83,237 +84,6 @@ class BenchParams:
     def replace(self, **changes):
         """A copy with ``changes`` applied."""
         return dataclasses.replace(self, **changes)
-
-
-def load_database(path=None):
-    """The cantools database of the DBC at ``path`` (default: the firmware's ``hcm_gripper.dbc``)."""
-    path = DBC_PATH if path is None else pathlib.Path(path)
-    try:
-        return cantools.database.load_file(str(path))
-    except (OSError, cantools.database.UnsupportedDatabaseFormatError) as exc:
-        raise ConfigError(f"DBC file: {str(path)!r} cannot be read: {exc}") from None
-
-
-class FrameCodec:
-    """Encode and decode the DBC's messages with E2E profile 2 (CRC in byte 0, counter in byte 1 low nibble)."""
-
-    def __init__(self, db):
-        self.db = db
-        self._by_id = {message.frame_id: message for message in db.messages}
-
-    def message(self, name):
-        return self.db.get_message_by_name(name)
-
-    def data_id(self, message):
-        """The message's E2E data id (DBC attribute ``E2EDataID``)."""
-        return message.dbc.attributes["E2EDataID"].value
-
-    def encode(self, name, signals, counter):
-        """Payload of message ``name`` with ``signals`` (physical values or choice names), ``counter`` and its CRC."""
-        message = self.message(name)
-        values = {signal.name: 0 for signal in message.signals}
-        values.update(signals)
-        values["Counter"] = counter % COUNTER_MODULO
-        values["CRC"] = 0
-        payload = message.encode(values, scaling=True, strict=True)
-        return bytes(end_to_end.apply_profile2_crc(payload, self.data_id(message)))
-
-    def decode(self, arbitration_id, data):
-        """``(message, signals)`` for a frame of the DBC, ``(None, None)`` for any other identifier.
-
-        Raises
-        ------
-        E2EError
-            The length or the CRC is wrong.
-        """
-        message = self._by_id.get(arbitration_id)
-        if message is None:
-            return None, None
-        if len(data) != message.length:
-            raise E2EError(message.name, f"length {len(data)} != {message.length}")
-        if not end_to_end.check_profile2_crc(bytes(data), self.data_id(message)):
-            raise E2EError(message.name, "CRC mismatch")
-        return message, message.decode(bytes(data), decode_choices=False)
-
-
-class E2EError(Exception):
-    """A received frame failed the E2E check (internal: counted, never shown to a user as an error)."""
-
-    def __init__(self, message_name, reason):
-        super().__init__(f"{message_name}: {reason}")
-        self.message_name = message_name
-
-
-class CounterCheck:
-    """Receiver side of the profile 2 counter: a repeat is a replay (rejected), a jump counts lost frames."""
-
-    def __init__(self):
-        self.last = None
-        self.lost = 0
-
-    def accept(self, counter):
-        """True if a frame with ``counter`` is new; updates the lost-frame count."""
-        if self.last is None:
-            self.last = counter
-            return True
-        delta = (counter - self.last) % COUNTER_MODULO
-        if delta == 0:
-            return False
-        self.lost += delta - 1
-        self.last = counter
-        return True
-
-
-@dataclasses.dataclass(frozen=True)
-class Snapshot:
-    """The latest telemetry the bench holds (SI units), plus its own frame counters."""
-
-    time: float = float("nan")
-    """When the bench took the last telemetry frame, s since the session started (on the session's clock)."""
-    rx_timestamp: float = float("nan")
-    """That frame's receive timestamp as the interface stamped it, s (Unix time on hcmsim and socketcan; some
-    vendor drivers count from boot)."""
-    state: str = "UNKNOWN"
-    fault: str = "NONE"
-    closing_pressure: float = float("nan")
-    """Pa gauge, as the firmware measures it."""
-    release_pressure: float = float("nan")
-    """Pa gauge."""
-    valves: tuple = (0, 0, 0, 0)
-    """Outputs 0..3: closing inlet, closing exhaust, release inlet, release exhaust (1 = driven)."""
-    mode: str = ""
-    command_refused: bool = False
-    closing_inlet_duty: float = float("nan")
-    snap_count: int = 0
-    snap_rule: str = "NONE"
-    fw_rejected_corrupt: int = 0
-    """The firmware's count of our frames it dropped for CRC/length."""
-    fw_rejected_counter: int = 0
-    """The firmware's count of our frames it dropped as replays."""
-    fw_refused_range: int = 0
-    telemetry_frames: int = 0
-    """Valid telemetry frames received this session."""
-    rx_rejected_crc: int = 0
-    """Telemetry/status frames we dropped for a bad CRC or length."""
-    rx_rejected_counter: int = 0
-    """Telemetry/status frames we dropped as repeats."""
-    rx_lost: int = 0
-    """Telemetry/status frames missing according to their counters."""
-    commands_sent: int = 0
-    heartbeats_sent: int = 0
-
-    def one_line(self):
-        """Plain-text summary line (kPa at this user-facing edge)."""
-        valves = "".join(str(v) for v in self.valves)
-        fault = f" fault={self.fault}" if self.state == "FAULT" else ""
-        return (f"t={self.time:.3f}s state={self.state}{fault} closing={self.closing_pressure / 1e3:.1f}kPa "
-                f"release={self.release_pressure / 1e3:.1f}kPa valves={valves} snaps={self.snap_count}")
-
-    def table_rows(self):
-        """``(label, value)`` rows of the live telemetry table."""
-        return [
-            ("time", f"{self.time:.3f} s"),
-            ("state", self.state + (f" ({self.fault})" if self.state == "FAULT" else "")),
-            ("closing_pressure_kPa", f"{self.closing_pressure / 1e3:8.1f}"),
-            ("release_pressure_kPa", f"{self.release_pressure / 1e3:8.1f}"),
-            ("valves 0 1 2 3", " ".join(str(v) for v in self.valves)),
-            ("closing_inlet_duty", f"{self.closing_inlet_duty:.3f}"),
-            ("mode", self.mode),
-            ("snaps", str(self.snap_count)),
-            ("fw rejected crc/counter/range", f"{self.fw_rejected_corrupt}/{self.fw_rejected_counter}/"
-                                              f"{self.fw_refused_range}"),
-            ("rx frames / bad crc / repeats / lost", f"{self.telemetry_frames}/{self.rx_rejected_crc}/"
-                                                     f"{self.rx_rejected_counter}/{self.rx_lost}"),
-            ("tx commands / heartbeats", f"{self.commands_sent}/{self.heartbeats_sent}"),
-        ]
-
-    def csv_row(self):
-        """One row of ``telemetry.csv`` (kPa in the named columns)."""
-        return {
-            "time_s": f"{self.time:.6f}", "rx_timestamp": f"{self.rx_timestamp:.6f}",
-            "state": self.state, "fault": self.fault,
-            "closing_pressure_kPa": f"{self.closing_pressure / 1e3:.2f}",
-            "release_pressure_kPa": f"{self.release_pressure / 1e3:.2f}",
-            "valve0": self.valves[0], "valve1": self.valves[1], "valve2": self.valves[2], "valve3": self.valves[3],
-            "mode": self.mode, "command_refused": int(self.command_refused),
-        }
-
-
-CSV_COLUMNS = list(Snapshot().csv_row())
-
-
-@dataclasses.dataclass(frozen=True)
-class Transition:
-    """One command and what it reached."""
-
-    request: str
-    sent_at: float
-    """Clock time of the first send, s."""
-    reached: str
-    reached_at: float
-    """Clock time the target state was first seen in telemetry, s."""
-    repeats: int
-
-    @property
-    def duration(self):
-        return self.reached_at - self.sent_at
-
-
-@dataclasses.dataclass(frozen=True)
-class CommandResult:
-    """What a ``grasp``, ``release`` or ``cycle`` did."""
-
-    command: str
-    transitions: tuple
-
-    def describe(self):
-        """One user-facing line (ms)."""
-        if not self.transitions:
-            return f"{self.command}: nothing to do"
-        if self.command == "cycle":
-            grasps = [t.duration for t in self.transitions if t.request == "GRASP"]
-            releases = [t.duration for t in self.transitions if t.request == "RELEASE"]
-            return (f"cycle: {len(grasps)} cycles, GRASP->HOLDING mean {1e3 * sum(grasps) / len(grasps):.1f} ms "
-                    f"(max {1e3 * max(grasps):.1f}), RELEASE->OPEN mean {1e3 * sum(releases) / len(releases):.1f} ms "
-                    f"(max {1e3 * max(releases):.1f})")
-        last = self.transitions[-1]
-        return f"{self.command}: {last.reached} after {1e3 * last.duration:.1f} ms ({last.repeats} repeats)"
-
-    def as_dict(self):
-        return {"command": self.command, "transitions": [dataclasses.asdict(t) for t in self.transitions]}
-
-
-class WallClock:
-    """The hardware clock: monotonic seconds; waiting is python-can's blocking ``recv``."""
-
-    def now(self):
-        """Seconds, monotonic."""
-        return time.monotonic()
-
-    def recv(self, bus, until):
-        """The next frame from ``bus``, or None once ``now()`` reaches ``until``."""
-        return bus.recv(timeout=max(0.0, until - self.now()))
-
-
-class NetworkClock:
-    """The clock of a simulated network that a co-simulation master drives (``network.time``, ``network.now()``).
-
-    Only non-blocking use (:class:`BenchScript`, ``BenchController.service``): under a master, time moves between
-    steps, never inside a wait, so a blocking wait is refused.
-    """
-
-    def __init__(self, network):
-        self.network = network
-
-    def now(self):
-        return self.network.time
-
-    def timestamp(self):
-        return self.network.now()
-
-    def recv(self, bus, until):
-        raise InterfaceError("a blocking bench command cannot wait on a master-driven network; use BenchScript "
-                             "(scheduled requests) or run against cosim.rig.SimulatedRig")
 
 
 def check_params(params, db=None):
@@ -658,75 +428,3 @@ class BenchScript:
         state = self.controller.snapshot().state
         if not self.states or self.states[-1][1] != state:
             self.states.append((t, state))
-
-
-class SessionLog:
-    """The files of one bench session in ``directory``.
-
-    * ``can_name`` (default ``can.asc``): every frame sent and received, through python-can's :class:`can.Logger`
-      (the suffix picks the writer: ``.asc``, ``.blf``, ``.log`` candump, ``.trc``, ``.csv``); python-can reads it
-      back with :class:`can.LogReader`.
-    * ``telemetry.csv``: one row per valid telemetry frame (kPa in the named columns).
-    * ``session.json``: parameters, events (commands, transitions) and the final counters.
-    """
-
-    def __init__(self, directory, can_name="can.asc"):
-        self.directory = pathlib.Path(directory)
-        try:
-            self.directory.mkdir(parents=True, exist_ok=True)
-            self._can = can.Logger(str(self.directory / can_name))
-        except (OSError, ValueError) as exc:
-            raise ConfigError(f"log: cannot write {str(self.directory / can_name)!r}: {exc}") from None
-        self._csv_file = open(self.directory / "telemetry.csv", "w", newline="", encoding="utf-8")
-        self._csv = csv.DictWriter(self._csv_file, fieldnames=CSV_COLUMNS)
-        self._csv.writeheader()
-        self._session = {"started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "events": []}
-        self.can_path = self.directory / can_name
-
-    def start(self, params):
-        self._session["params"] = dataclasses.asdict(params)
-
-    def frame(self, msg):
-        """Log one frame. A session has one bus, so the log's channel is the writer's default: python-can's
-        writers turn a channel name into a number from its trailing digits, which for names such as
-        ``PCAN_USBBUS1`` is harmless but for others overflows BLF's 16-bit channel field."""
-        if msg.channel is not None:
-            msg = can.Message(timestamp=msg.timestamp, arbitration_id=msg.arbitration_id,
-                              is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
-                              is_error_frame=msg.is_error_frame, dlc=msg.dlc, data=msg.data, is_rx=msg.is_rx)
-        self._can.on_message_received(msg)
-
-    def telemetry(self, snapshot):
-        self._csv.writerow(snapshot.csv_row())
-
-    def event(self, timestamp, text):
-        self._session["events"].append({"time_s": timestamp, "event": text})
-
-    def record(self, key, value):
-        """Add a JSON-serialisable ``value`` under ``key`` of ``session.json`` (e.g. a result, bus statistics)."""
-        self._session[key] = value
-
-    def finish(self, snapshot):
-        self._session["final"] = dataclasses.asdict(snapshot)
-        self._can.stop()
-        self._csv_file.close()
-        with open(self.directory / "session.json", "w", encoding="utf-8") as handle:
-            json.dump(_finite(self._session), handle, indent=2, default=_json_default, allow_nan=False)
-            handle.write("\n")
-
-
-def _finite(value):
-    """``value`` with NaN and infinities (telemetry not yet received) as None, so the JSON stays standard."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {key: _finite(item) for key, item in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_finite(item) for item in value]
-    return value
-
-
-def _json_default(value):
-    if isinstance(value, os.PathLike):
-        return str(value)
-    raise TypeError(f"not JSON serialisable: {type(value).__name__}")

@@ -1,7 +1,6 @@
 """can_grasp_release end to end: bench -> CAN -> firmware -> valves -> plant FMU, and back as telemetry."""
 
 import can
-import pytest
 
 from hil_tests.conftest import ROOT
 

@@ -90,7 +90,7 @@ class ChainReference:
         g = self.geom
         N, a = g.N, g.a
         p = self._parts(t, x, force_law)
-        A, th, om, cos, sin, Cm, Sm = p["A"], p["th"], p["om"], p["cos"], p["sin"], p["Cm"], p["Sm"]
+        A, om, cos, sin, Cm, Sm = p["A"], p["om"], p["cos"], p["sin"], p["Cm"], p["Sm"]
         y = np.linalg.solve(A, p["rhs"])
         acc, lam = y[:N], y[N:]
         mask = g.mid_mask

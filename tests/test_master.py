@@ -6,7 +6,6 @@ communication step for a feedback loop closed through the master.
 """
 
 import logging
-import math
 
 import numpy as np
 import pytest

@@ -1,7 +1,6 @@
 """Integrators and the plant on stiff and extreme cases: stability, refusal of unstable explicit steps, no NaN."""
 
 import math
-from dataclasses import replace
 
 import numpy as np
 import pytest

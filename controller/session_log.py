@@ -1,0 +1,85 @@
+"""A bench session's log files: the CAN traffic (python-can writer by suffix), telemetry CSV and the session JSON."""
+
+import csv
+import dataclasses
+import json
+import math
+import os
+import pathlib
+import time
+
+import can
+
+from controller.records import CSV_COLUMNS
+from cosim.errors import ConfigError
+
+class SessionLog:
+    """The files of one bench session in ``directory``.
+
+    * ``can_name`` (default ``can.asc``): every frame sent and received, through python-can's :class:`can.Logger`
+      (the suffix picks the writer: ``.asc``, ``.blf``, ``.log`` candump, ``.trc``, ``.csv``); python-can reads it
+      back with :class:`can.LogReader`.
+    * ``telemetry.csv``: one row per valid telemetry frame (kPa in the named columns).
+    * ``session.json``: parameters, events (commands, transitions) and the final counters.
+    """
+
+    def __init__(self, directory, can_name="can.asc"):
+        self.directory = pathlib.Path(directory)
+        try:
+            self.directory.mkdir(parents=True, exist_ok=True)
+            self._can = can.Logger(str(self.directory / can_name))
+        except (OSError, ValueError) as exc:
+            raise ConfigError(f"log: cannot write {str(self.directory / can_name)!r}: {exc}") from None
+        self._csv_file = open(self.directory / "telemetry.csv", "w", newline="", encoding="utf-8")
+        self._csv = csv.DictWriter(self._csv_file, fieldnames=CSV_COLUMNS)
+        self._csv.writeheader()
+        self._session = {"started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "events": []}
+        self.can_path = self.directory / can_name
+
+    def start(self, params):
+        self._session["params"] = dataclasses.asdict(params)
+
+    def frame(self, msg):
+        """Log one frame. A session has one bus, so the log's channel is the writer's default: python-can's
+        writers turn a channel name into a number from its trailing digits, which for names such as
+        ``PCAN_USBBUS1`` is harmless but for others overflows BLF's 16-bit channel field."""
+        if msg.channel is not None:
+            msg = can.Message(timestamp=msg.timestamp, arbitration_id=msg.arbitration_id,
+                              is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
+                              is_error_frame=msg.is_error_frame, dlc=msg.dlc, data=msg.data, is_rx=msg.is_rx)
+        self._can.on_message_received(msg)
+
+    def telemetry(self, snapshot):
+        self._csv.writerow(snapshot.csv_row())
+
+    def event(self, timestamp, text):
+        self._session["events"].append({"time_s": timestamp, "event": text})
+
+    def record(self, key, value):
+        """Add a JSON-serialisable ``value`` under ``key`` of ``session.json`` (e.g. a result, bus statistics)."""
+        self._session[key] = value
+
+    def finish(self, snapshot):
+        self._session["final"] = dataclasses.asdict(snapshot)
+        self._can.stop()
+        self._csv_file.close()
+        with open(self.directory / "session.json", "w", encoding="utf-8") as handle:
+            json.dump(_finite(self._session), handle, indent=2, default=_json_default, allow_nan=False)
+            handle.write("\n")
+
+
+def _finite(value):
+    """``value`` with NaN and infinities (telemetry not yet received) as None, so the JSON stays standard."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {key: _finite(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(item) for item in value]
+    return value
+
+
+def _json_default(value):
+    if isinstance(value, os.PathLike):
+        return str(value)
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
