@@ -14,7 +14,7 @@ import numpy as np
 
 from cosim import analysis
 from cosim.blocks import Portless, PythonBlock
-from cosim.errors import NumericalError
+from cosim.errors import ConfigError, NumericalError, SceneError
 from cosim.master import Diagram, Master, MasterSettings
 from cosim.schedule import Schedule
 from plant_models.errors import PlantNumericalError
@@ -181,12 +181,18 @@ def _simulate(scene, numerics, progress, label, can_log=None):
     recorded = [n for n in plant.outputs if n in RECORDED or n.startswith("payload_")]
     record = [f"plant.{n}" for n in recorded] + [f"{source}.{n}" for n in INPUTS]
     record += ["firmware.firmware_state"] if can_blocks else []
+    extra = [name for name in scene.record if name not in record]
+    record += extra
     settings = MasterSettings(step=scene.macro_step, stop_time=scene.duration, record=record,
                               gauss_seidel_order=tuple(order) if order else None)
     wall0, cpu0 = time.perf_counter(), time.process_time()
     can_summary = None
     try:
-        result = Master(diagram, settings).run()
+        try:
+            master = Master(diagram, settings)
+        except ConfigError as exc:
+            raise SceneError(f"{scene.path}: record: {exc}") from None
+        result = master.run()
         if can_blocks is not None:
             can_summary = can_blocks.summary(scene.can.log)
     except PlantNumericalError as exc:
@@ -207,6 +213,11 @@ def _simulate(scene, numerics, progress, label, can_log=None):
         columns[name] = ("1", np.asarray(result[f"{source}.{name}"], dtype=float))
     if can_blocks is not None:
         columns["firmware_state"] = ("1", np.asarray(result["firmware.firmware_state"], dtype=float))
+    for name in extra:
+        block, port = name.split(".", 1)
+        unit = getattr(getattr(diagram.blocks[block], "obj", None), "OUTPUTS", {})
+        unit = unit[port][0] if isinstance(unit, dict) and port in unit else "1"
+        columns[name.replace(".", "_") if block != "plant" else port] = (unit, np.asarray(result[name], dtype=float))
     _check_finite(scene, result.time, columns)
     return result.time, columns, wall, cpu, plant, can_summary
 

@@ -36,6 +36,8 @@ class Key:
     choices: tuple = ()
 
     def allowed(self):
+        if self.kind is tuple:
+            return "an array of output names such as 'finger_open' or 'firmware.firmware_state'"
         if self.kind is list:
             return "an array of times in s, each >= 0"
         if self.choices:
@@ -172,6 +174,7 @@ TOP_KEYS = {
     "duration_s": _num("duration", 1.0, 0.0, 3600.0, lo_open=True),
     "plant": _choice("plant", ("direct", "fmu")),
     "finger": _choice("finger", ("rom", "pymunk")),
+    "record": Key("record", tuple),
 }
 COMMAND_KEYS = {"t_s": _num("t", 1.0, 0.0, 3600.0), **{name: _num(name, 1.0, 0.0, 1.0) for name in INPUTS}}
 
@@ -212,6 +215,7 @@ class Scene:
     lift: object = None              # pymunk fingers: plant_models.gripper_pymunk.Lift
     slip_limit: float = 5e-3         # m: a payload that drops more than this relative to the base is not held
     can: object = None               # cosim.can_scene.CanScene when the scene has a [can] table
+    record: tuple = ()               # extra "block.port" outputs to record beside the standard ones
     description: str = ""
     sections: frozenset = field(default_factory=frozenset)
 
@@ -241,6 +245,10 @@ class _Reader:
         self.fail(f"{where}.{name}" if where else name, f"unknown key{hint}")
 
     def value(self, where, value, key: Key):
+        if key.kind is tuple:
+            if not (isinstance(value, list) and all(isinstance(v, str) and v for v in value)):
+                self.fail(where, f"= {value!r} must be {key.allowed()}")
+            return tuple(v if "." in v else f"plant.{v}" for v in value)
         if key.kind is list:
             ok = isinstance(value, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool)
                                                  and math.isfinite(v) and v >= 0 for v in value)
@@ -321,7 +329,7 @@ def load_scene(path) -> Scene:
     return Scene(**extra,name=top.get("name", path.stem), path=path, duration=top["duration"],
                  plant=top.get("plant", "direct"), finger=top.get("finger", "rom"), params=params,
                  numerics=numerics, macro_step=macro, commands=commands, error_estimate=error_estimate,
-                 description=top.get("description", ""), sections=frozenset(data))
+                 description=top.get("description", ""), sections=frozenset(data), record=top.get("record", ()))
 
 
 def _environment(rd, supply, atmosphere):

@@ -87,3 +87,17 @@ def test_explicit_method_beyond_its_stability_is_refused_or_substepped(tmp_path,
         assert r.returncode == 0, r.stderr
         numerics = json.loads((out / "summary.json").read_text())["numerics"]
         assert numerics["substeps_for_stability"] > 0 and "sub-stepped" in numerics["note"]
+
+
+def test_scene_record_adds_outputs_and_refuses_unknown_ones(tmp_path):
+    base = (ROOT / "scenes" / "pneumatic_below_threshold.toml").read_text().replace(
+        "duration_s = 0.4", "duration_s = 0.05").replace("[numerics]", "[numerics]\nerror_estimate = false")
+    base = base.split("[[commands]]")[0]
+    good, bad = tmp_path / "good.toml", tmp_path / "bad.toml"
+    good.write_text(base.replace('finger = "rom"', 'finger = "rom"\nrecord = ["finger_open"]'))
+    bad.write_text(base.replace('finger = "rom"', 'finger = "rom"\nrecord = ["finger_opne"]'))
+    r = hcm("run", str(good), "--out", str(tmp_path / "g"))
+    assert r.returncode == 0, r.stderr
+    assert "finger_open" in (tmp_path / "g" / "timeseries.csv").read_text().splitlines()[0].split(",")
+    r = hcm("run", str(bad), "--out", str(tmp_path / "b"))
+    assert r.returncode == 2 and "did you mean 'finger_open'" in r.stderr and not (tmp_path / "b").exists()
