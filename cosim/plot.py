@@ -10,7 +10,9 @@ def plot_run(path, result):
     t = result.time
     col = {k: v for k, (_, v) in result.columns.items()}
     snap = result.summary["snap"]
-    fig, (ax_p, ax_v, ax_g) = plt.subplots(3, 1, sharex=True, figsize=(8, 7.5))
+    payload = "payload_height" in col
+    fig, axes = plt.subplots(4 if payload else 3, 1, sharex=True, figsize=(8, 9.5 if payload else 7.5))
+    ax_p, ax_v, ax_g = axes[:3]
     ax_p.plot(t, col["chamber_pressure"] / 1e3, label="closing chamber")
     ax_p.plot(t, col["release_chamber_pressure"] / 1e3, label="release chamber")
     ax_p.axhline(result.summary["model"]["snap_pressure_kPa"], color="gray", ls=":", label="static snap pressure")
@@ -24,9 +26,15 @@ def plot_run(path, result):
     ax_v.legend(loc="best", fontsize=7, ncol=2)
     ax_g.plot(t, col["finger_gap"] * 1e3, color="k")
     ax_g.set_ylabel("finger gap [mm]")
-    ax_g.set_xlabel("time [s]")
+    axes[-1].set_xlabel("time [s]")
+    if payload:
+        ax_l = axes[3]
+        ax_l.plot(t, col["payload_height"] * 1e3, label="payload height")
+        ax_l.plot(t, col["payload_slip"] * 1e3, label="slip from the lift's start")
+        ax_l.set_ylabel("payload [mm]")
+        ax_l.legend(loc="best", fontsize=8)
     if snap["t_start_s"] is not None:
-        for ax in (ax_p, ax_v, ax_g):
+        for ax in axes:
             ax.axvline(snap["t_start_s"], color="tab:red", lw=0.8)
             if snap.get("t_closed_s") is not None:
                 ax.axvline(snap["t_closed_s"], color="tab:green", lw=0.8)
