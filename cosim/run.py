@@ -8,7 +8,7 @@ import math
 import sys
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -110,7 +110,6 @@ def run_scene(scene, progress=None):
         finer = halved(scene.numerics)
         fine_scene = scene
         if scene.chain is not None:      # the pymunk fingers' own step halves too
-            from dataclasses import replace
             fine_scene = replace(scene, chain=replace(scene.chain, step_safety=scene.chain.step_safety / 2.0,
                                                       dt=None if scene.chain.dt is None else scene.chain.dt / 2.0))
         t2, columns2, wall2, cpu2, plant2, _ = _simulate(fine_scene, finer, progress, "error check")
@@ -122,7 +121,6 @@ def run_scene(scene, progress=None):
 
 def halved(numerics):
     """The same numerics at half the step (or, for the adaptive path, a 100x tighter tolerance)."""
-    from dataclasses import replace
     if numerics.method == "scipy":
         return replace(numerics, scipy_rtol=numerics.scipy_rtol / 100.0)
     return replace(numerics, step=numerics.step / 2.0)

@@ -295,7 +295,7 @@ def load_scene(path) -> Scene:
         rd.fail("duration_s", "is required (simulated time, s)")
     sections = {name: rd.table(f"[{name}]", data.get(name, {}), keys)
                 for name, keys in SECTIONS.items() if keys is not None}
-    env = _environment(rd, sections["supply"], sections["atmosphere"])
+    env = _environment(sections["supply"], sections["atmosphere"])
     valves = _valves(rd, data.get("valves", {}))
     ribbon_values = dict(sections["ribbon"])
     model_values = {k: ribbon_values.pop(k) for k in RIBBON_MODEL_FIELDS if k in ribbon_values}
@@ -332,13 +332,13 @@ def load_scene(path) -> Scene:
                  description=top.get("description", ""), sections=frozenset(data), record=top.get("record", ()))
 
 
-def _environment(rd, supply, atmosphere):
+def _environment(supply, atmosphere):
+    """Absolute SI pressures: the scene gives the supply as gauge."""
     p_atm = atmosphere.get("atmosphere_pressure", P_ATM)
-    env = Environment(atmosphere_pressure=p_atm,
-                      atmosphere_temperature=atmosphere.get("atmosphere_temperature", 293.15),
-                      supply_pressure=p_atm + supply.get("supply_pressure", 150e3),
-                      supply_temperature=supply.get("supply_temperature", 293.15))
-    return env
+    return Environment(atmosphere_pressure=p_atm,
+                       atmosphere_temperature=atmosphere.get("atmosphere_temperature", 293.15),
+                       supply_pressure=p_atm + supply.get("supply_pressure", 150e3),
+                       supply_temperature=supply.get("supply_temperature", 293.15))
 
 
 def _valves(rd, data):

@@ -58,7 +58,6 @@ class PymunkGripperPlant:
         self.close = ChamberRates(params.close_chamber, params.inlet, params.exhaust, env)
         self.release = ChamberRates(params.release_chamber, params.release_inlet, params.release_exhaust, env)
         self.w_open = self.fingers.w_open
-        self.cos_t = math.cos(params.finger.ribbon.tilt)
         self.valves = [ValveActuator(v, t0) for v in params.valves]
         self.y = np.zeros(len(PSTATE))
         for ip, im, cp in ((0, 1, params.close_chamber), (2, 3, params.release_chamber)):

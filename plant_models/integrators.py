@@ -6,7 +6,7 @@
   the spectral radius from its Jacobian and refuses (or sub-steps) a step beyond it.
 * ``scipy``: ``solve_ivp`` (Radau, analytic Jacobian, tight tolerances): the adaptive reference.
 
-Norms are weighted by per-state scales (``atol + rtol |x|``) because the plant mixes pascals, kilograms and metres.
+Newton's convergence is judged on per-state scales (``atol + rtol |x|``): the plant mixes pascals, kilograms, metres.
 """
 
 import math
@@ -23,15 +23,10 @@ class ConvergenceError(ArithmeticError):
     """Newton's iteration did not converge within the allowed iterations."""
 
 
-def weighted_norm(dx, x, atol, rtol):
-    return float(np.max(np.abs(dx) / (atol + rtol * np.abs(x))))
-
-
 def sdirk2_step(f, jac, t, x, h, atol, rtol, max_iter=10):
-    """One SDIRK2 step of size h from (t, x); returns (x_new, newton_iterations, error_estimate).
+    """One SDIRK2 step of size h from (t, x); returns (x_new, newton_iterations).
 
-    The error estimate is the weighted norm of ``h (1 - gamma) (k2 - k1)``, the difference to the embedded first-order
-    solution ``x + h k2``: an upper indicator of the local error.
+    Newton stops when the stage update, weighted by ``gamma h / (atol + rtol |x|)``, is below 1e-3.
     """
     J = jac(t, x)
     try:
@@ -62,9 +57,7 @@ def sdirk2_step(f, jac, t, x, h, atol, rtol, max_iter=10):
     k1 = stage(t + GAMMA * h, x, np.zeros_like(x))
     base2 = x + (1.0 - GAMMA) * h * k1
     k2 = stage(t + h, base2, k1)
-    x_new = base2 + GAMMA * h * k2
-    err = weighted_norm(h * (1.0 - GAMMA) * (k2 - k1), x_new, atol, rtol)
-    return x_new, iters, err
+    return base2 + GAMMA * h * k2, iters
 
 
 def sdirk2_halving(f, jac, t, x, h, atol, rtol, check=None, min_step=1e-9):
@@ -79,7 +72,7 @@ def sdirk2_halving(f, jac, t, x, h, atol, rtol, check=None, min_step=1e-9):
     while todo:
         ts, hs = todo.pop(0)
         try:
-            x_new, iters, _ = sdirk2_step(f, jac, ts, x, hs, atol, rtol)
+            x_new, iters = sdirk2_step(f, jac, ts, x, hs, atol, rtol)
             if check is not None:
                 check(ts + hs, x_new)
         except ConvergenceError as exc:
