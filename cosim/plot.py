@@ -32,6 +32,20 @@ def panels(col):
     return names
 
 
+def warm_up():
+    """Draw a small figure into memory: the font, the text-layout caches and the PNG encoder are loaded on first
+    use, which the plot worker pays for this way while the run goes, not after it."""
+    import io
+
+    fig = Figure(figsize=(3, 2))
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    ax.plot([0.0, 1.0], [0.0, 1.0], label="warm-up")
+    ax.set_ylabel("gauge pressure [kPa]")
+    ax.legend(**LEGEND)
+    fig.savefig(io.BytesIO(), format="png", dpi=110, pil_kwargs={"compress_level": 3})
+
+
 def plot_run(path, result):
     """Write the run's plot to ``path`` (PNG)."""
     fig = figure(result)
@@ -44,7 +58,8 @@ def figure(result):
     col = {k: v for k, (_, v) in columns.items()}
     summary = result.summary
     names = panels(col)
-    fig = Figure(figsize=(10, 1.2 + 2.1 * len(names)))
+    height = 1.2 + 2.1 * len(names)
+    fig = Figure(figsize=(10, height))
     FigureCanvasAgg(fig)
     axes = fig.subplots(len(names), 1, sharex=True, squeeze=False)
     axes = axes[:, 0]
@@ -53,7 +68,9 @@ def figure(result):
     _mark_events(axes, summary)
     axes[-1].set_xlabel("time [s]")
     fig.suptitle(f"{summary['scene']['name']}: {headline(summary)}", fontsize=10)
-    fig.tight_layout()
+    # fixed margins (inches): the legends outside on the right, the title on top. tight_layout measured every tick
+    # label to arrive at about these, and took a third of the plot's time
+    fig.subplots_adjust(left=0.075, right=0.75, bottom=0.55 / height, top=1 - 0.45 / height, hspace=0.12)
     return fig
 
 

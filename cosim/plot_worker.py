@@ -78,9 +78,10 @@ class PlotWorker:
 
 
 def _child(read):
-    """Import the plotting code, then draw the job that arrives (exit 0), or exit 1 on an empty pipe or a failure."""
+    """Import the plotting code and warm it up, then draw the job that arrives (exit 0), or exit 1 on an empty pipe or a failure."""
     try:
-        from cosim.plot import plot_run
+        from cosim.plot import plot_run, warm_up
+        warm_up()
         with os.fdopen(read, "rb") as pipe:
             data = pipe.read()
         if not data:

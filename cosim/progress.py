@@ -108,7 +108,7 @@ def notice_compilation(stream=None):
     from plant_models import jit
 
     if not jit.cache_is_warm():
-        print(f"hcm: compiling the plant's kernels for this machine, once (about 20 s of CPU; kept in {jit.cache_dir()})",
+        print(f"hcm: compiling the plant's kernels for this machine, once (about a minute of CPU; kept in {jit.cache_root()})",
               file=stream or sys.stderr, flush=True)
 
 

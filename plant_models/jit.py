@@ -1,8 +1,13 @@
-"""Compilation of the plant's kernels: numba's ``njit`` with an on-disk cache keyed by the source's content.
+"""Compilation of the plant's kernels: numba, with an on-disk cache keyed by the sources' content.
 
 The kernels (``pneumatics``, ``rom_kernel``, ``dirk``) are plain Python in the subset numba compiles. ``kernel``
-decorates them: compiled when numba is importable and ``HCM_KERNEL`` is not ``python``, else left as Python (the
-reference path; ``tests/test_kernel.py`` holds the two equal). ``KERNEL`` says which one this process runs.
+decorates them. ``HCM_KERNEL`` picks the route, ``KERNEL`` says which one this process runs:
+
+- ``compiled`` (the default, when numba is installed): a :class:`Kernel`. Called from Python it runs machine code
+  that numba compiled once and llvmlite loads without importing numba (``plant_models/native.py``); inside another
+  kernel numba sees its njit dispatcher. ``HCM_KERNEL=numba`` calls the njit dispatchers from Python too (numba's
+  own route, for comparison).
+- ``python``: the function unchanged, the reference (``tests/test_kernel.py`` holds the routes equal).
 
 The cache. numba's own locators key a cache directory on the source file's *path*; the plant FMU carries these
 sources in ``resources/`` and is unzipped to a new temporary folder at every instantiation, so it would compile
@@ -10,35 +15,48 @@ sources in ``resources/`` and is unzipped to a new temporary folder at every ins
 another file keeps its stale copy when only the callee's file changes. :class:`ContentCacheLocator` keys the
 directory on the content of *every* kernel source of the package instead, under ``HCM_CACHE_DIR`` (default
 ``~/.cache/hcm-gripper-bench``): a change to any kernel recompiles them all, and the installed package and any FMU
-built from the same code share one compiled copy, per Python, numba version and CPU, as numba's index checks.
+built from the same code share one compiled copy, per Python, numba version and CPU, as numba's index checks. The
+native objects live beside it, keyed the same way (``native_dir``).
 """
 
+import functools
 import hashlib
+import importlib.util
 import os
+import threading
+
+from plant_models import native
 
 _CHOICE = os.environ.get("HCM_KERNEL", "compiled").strip().lower()
-if _CHOICE not in ("compiled", "python"):
-    raise ImportError(f"HCM_KERNEL = {_CHOICE!r} is not allowed: 'compiled' (numba) or 'python' (the reference)")
+if _CHOICE not in ("compiled", "numba", "python"):
+    raise ImportError(f"HCM_KERNEL = {_CHOICE!r} is not allowed: 'compiled' (numba's machine code, loaded by "
+                      "llvmlite), 'numba' (numba's dispatchers) or 'python' (the reference)")
 
-try:
-    if _CHOICE == "python":
-        raise ImportError("HCM_KERNEL=python")
-    import numba
-except ImportError as _exc:
-    numba = None
-    KERNEL = "python"
-    WHY_PYTHON = str(_exc)
+if _CHOICE == "python":
+    KERNEL, WHY_PYTHON = "python", "HCM_KERNEL=python"
+elif importlib.util.find_spec("numba") is None or importlib.util.find_spec("llvmlite") is None:
+    KERNEL, WHY_PYTHON = "python", "numba is not installed"
 else:
-    KERNEL = "compiled"
-    WHY_PYTHON = ""
+    KERNEL, WHY_PYTHON = "compiled", ""
+ROUTE = {"compiled": "native", "numba": "numba"}.get(_CHOICE) if KERNEL == "compiled" else "python"
+"""How a compiled kernel is called from Python: 'native' (llvmlite, no numba import), 'numba' or 'python'."""
 
 _PACKAGE_DIR = os.path.dirname(os.path.abspath(__file__))
 
 
+def cache_root():
+    """The bench's cache folder: ``HCM_CACHE_DIR``, default ``~/.cache/hcm-gripper-bench``."""
+    return os.environ.get("HCM_CACHE_DIR") or os.path.join(os.path.expanduser("~"), ".cache", "hcm-gripper-bench")
+
+
 def cache_dir():
-    """Where compiled kernels are kept (created on first use)."""
-    root = os.environ.get("HCM_CACHE_DIR") or os.path.join(os.path.expanduser("~"), ".cache", "hcm-gripper-bench")
-    return os.path.join(root, "numba")
+    """Where numba keeps its compiled kernels (created on first use)."""
+    return os.path.join(cache_root(), "numba")
+
+
+def native_dir():
+    """Where the native route keeps its object files for this code (created on first use)."""
+    return native.native_dir(cache_root(), kernel_sources_digest())
 
 
 ENTRY_KERNELS = ("stepper.plant_step", "stepper.plant_steps")
@@ -46,11 +64,17 @@ ENTRY_KERNELS = ("stepper.plant_step", "stepper.plant_steps")
 
 
 def cache_is_warm():
-    """Whether this code's entry kernels were compiled on this machine before: the first run after an install or an
-    edit compiles them, about 20 s of CPU. numba creates a kernel's cache directory when the kernel is defined, so
-    the test is for the index file it writes once a compilation has been saved (an interrupted one leaves none)."""
-    if numba is None:
+    """Whether this code's kernels were compiled on this machine before: the first run after an install or an edit
+    compiles them, about a minute of CPU. On the native route the test is for the record written last, once an
+    object file is saved (an interrupted compile leaves none); on numba's, for the index file numba writes once each
+    entry kernel's compilation is saved (numba creates the folders before)."""
+    if KERNEL != "compiled":
         return True
+    if ROUTE == "native":
+        try:
+            return any(n.endswith(".json") for n in os.listdir(native_dir()))
+        except OSError:
+            return False
     digest = kernel_sources_digest()
     try:
         for entry in ENTRY_KERNELS:
@@ -126,28 +150,120 @@ def _skip_blas_probe():
         del sys.modules[probe]
 
 
-if numba is not None:
-    try:
-        _install_locator()
-    except (ImportError, AttributeError):   # another numba layout: fall back on numba's own locators
-        pass
-    try:
-        _skip_blas_probe()
-    except ImportError:
-        pass
+_NUMBA = []
+_NUMBA_LOCK = threading.RLock()
+
+
+def numba_module():
+    """numba, imported on first need (to compile, or on numba's route) and taught to see a :class:`Kernel` as its
+    njit dispatcher, with this package's cache locator and without its BLAS probe."""
+    with _NUMBA_LOCK:
+        if not _NUMBA:
+            import numba
+            from numba.core import types
+            from numba.core.typing.typeof import typeof_impl
+
+            typeof_impl.register(Kernel)(lambda val, c: types.Dispatcher(val.dispatcher))
+            try:
+                _install_locator()
+            except (ImportError, AttributeError):   # another numba layout: fall back on numba's own locators
+                pass
+            try:
+                _skip_blas_probe()
+            except ImportError:
+                pass
+            _NUMBA.append(numba)
+        return _NUMBA[0]
+
+
+_LIBRARIES = {}
+
+
+def _library():
+    """The native object files of this code (one per cache folder: HCM_CACHE_DIR may change between tests)."""
+    folder = native_dir()
+    lib = _LIBRARIES.get(folder)
+    if lib is None:
+        lib = _LIBRARIES.setdefault(folder, native.Library(folder))
+    return lib
+
+
+class Kernel:
+    """A compiled kernel (see the module docstring). ``py_func`` is the Python function, ``dispatcher`` its njit
+    dispatcher (made on first use), ``qualified_name`` its module and name (``stepper.plant_step``)."""
+
+    def __init__(self, fn, inline):
+        functools.update_wrapper(self, fn)
+        self.py_func = fn
+        self.inline = inline
+        self.qualified_name = f"{fn.__module__.rsplit('.', 1)[-1]}.{fn.__name__}"
+        self._dispatcher = None
+        self._entries = {}
+        self._last = None
+        fn.__hcm_kernel__ = True
+
+    @property
+    def dispatcher(self):
+        if self._dispatcher is None:
+            numba = numba_module()
+            with _NUMBA_LOCK:
+                if self._dispatcher is None:
+                    self._dispatcher = numba.njit(cache=True, nogil=True, error_model="numpy",
+                                                  inline="always" if self.inline else "never")(self.py_func)
+        return self._dispatcher
+
+    @property
+    def targetoptions(self):
+        """The njit options: numba's inlining pass reads ``inline`` here."""
+        return self.dispatcher.targetoptions
+
+    def __call__(self, *args, **kwargs):
+        if kwargs or ROUTE != "native":
+            return self.dispatcher(*args, **kwargs)
+        entry = self._last
+        if entry is not None:
+            try:
+                return entry(args)
+            except native.Mismatch:
+                pass
+        try:
+            codes = native.signature(args)
+        except native.Fallback:
+            return self.dispatcher(*args)
+        if codes not in self._entries:
+            try:
+                self._entries[codes] = _library().entry(self, codes)
+            except native.Fallback:              # results the wrapper cannot return (an array): numba's route
+                self._entries[codes] = None
+        entry = self._entries[codes]
+        if entry is None:
+            return self.dispatcher(*args)
+        self._last = entry
+        return entry(args)
+
+    def __reduce__(self):
+        return _kernel_named, (self.__module__, self.__name__)
+
+    def __repr__(self):
+        return f"<kernel {self.qualified_name}>"
+
+
+def _kernel_named(module, name):
+    import importlib
+
+    return getattr(importlib.import_module(module), name)
 
 
 def kernel(fn=None, *, inline=False):
-    """Compile ``fn`` with numba (cached on disk), or return it unchanged on the reference path.
+    """Make ``fn`` a :class:`Kernel`, or return it unchanged on the reference path.
 
     ``inline=True`` for small helpers: numba inlines them into the kernels that call them instead of compiling them
-    on their own (a cold compile of the plant then takes a fraction of the time). The uncompiled function stays
+    on their own (a cold compile of the plant then takes a fraction of the time). The Python function stays
     reachable as ``fn.py_func`` either way.
     """
     if fn is None:
         return lambda f: kernel(f, inline=inline)
-    if numba is None:
+    if KERNEL != "compiled":
         fn.py_func = fn
         return fn
-    fn.__hcm_kernel__ = True
-    return numba.njit(cache=True, nogil=True, error_model="numpy", inline="always" if inline else "never")(fn)
+    return Kernel(fn, inline)

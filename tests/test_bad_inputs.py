@@ -197,8 +197,8 @@ def work(tmp_path, monkeypatch):
     os.symlink(work / "mine", work / "link")
     (work / "home").mkdir()
     monkeypatch.chdir(work)
-    from plant_models.jit import cache_dir
-    monkeypatch.setenv("HCM_CACHE_DIR", cache_dir())      # the compiled kernels' cache stays where it was
+    from plant_models.jit import cache_root
+    monkeypatch.setenv("HCM_CACHE_DIR", cache_root())      # the compiled kernels' cache stays where it was
     monkeypatch.setenv("HOME", str(work / "home"))       # no ~/can.conf of the user; the home folder case
     monkeypatch.setenv("MPLCONFIGDIR", str(tmp_path / "mpl"))   # matplotlib's font cache: not the user's files
     for key in [k for k in os.environ if k.startswith("CAN_")]:

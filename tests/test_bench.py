@@ -707,7 +707,7 @@ def test_open_bus_failure_names_interface_and_channel(clean_env):
 def run_cli(*argv, tmp_path, env=None):
     env = {**{k: v for k, v in os.environ.items() if not k.startswith("CAN_")}, **(env or {})}
     env["HOME"] = str(tmp_path)  # no ~/can.conf of the user
-    env["HCM_CACHE_DIR"] = jit.cache_dir()  # ...but the compiled kernels' cache where it was (else ~20 s to compile)
+    env["HCM_CACHE_DIR"] = jit.cache_root()  # ...but the compiled kernels' cache where it was (else a compile)
     return subprocess.run([sys.executable, "-m", "cosim.cli", *argv], capture_output=True, text=True, timeout=60,
                           cwd=tmp_path, env=env)
 

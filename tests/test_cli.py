@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from plant_models.jit import cache_dir
+from plant_models.jit import cache_root
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -93,7 +93,7 @@ def test_an_hour_long_run_says_its_cost_shows_progress_and_leaves_nothing_when_s
 
 def bench(*argv, cwd):
     env = {k: v for k, v in os.environ.items() if not k.startswith("CAN_")}
-    env["HCM_CACHE_DIR"] = cache_dir()           # the compiled kernels' cache stays where it is
+    env["HCM_CACHE_DIR"] = cache_root()         # the compiled kernels' cache stays where it is
     env["HOME"] = str(cwd)                       # no ~/can.conf of the user
     return subprocess.run([sys.executable, "-m", "cosim.cli", "bench", "--interface", "hcmsim", *argv],
                           capture_output=True, text=True, timeout=120, cwd=cwd, env=env)

@@ -78,10 +78,11 @@ def test_compiled_kernels_are_cached_under_the_digest():
     from plant_models import stepper
 
     digest = jit.kernel_sources_digest()
-    stepper.write_outputs.py_func                   # a compiled dispatcher keeps its Python function
-    locator = stepper.write_outputs._cache._impl.locator
+    stepper.write_outputs.py_func                   # a compiled kernel keeps its Python function
+    locator = stepper.write_outputs.dispatcher._cache._impl.locator
     assert locator.get_cache_path().startswith(jit.cache_dir())
     assert locator.get_cache_path().endswith(f"stepper-{digest}") and locator.get_source_stamp() == digest
+    assert jit.native_dir().startswith(jit.cache_root()) and jit.native_dir().endswith(digest)
 
 
 @pytest.mark.skipif(jit.KERNEL != "compiled", reason="numba is not installed: nothing is compiled")
@@ -92,40 +93,44 @@ def test_a_cold_cache_is_announced_once_it_is_warm_not(tmp_path, monkeypatch, ca
     notice_compilation()
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "compiling the plant's kernels" in err and str(tmp_path) in err
-    folder = tmp_path / "numba" / f"stepper-{jit.kernel_sources_digest()}"
+    folder = Path(jit.native_dir())
     folder.mkdir(parents=True)
-    (folder / "stepper.plant_step-113.py311.nbi").write_bytes(b"")
-    notice_compilation()                         # one entry kernel compiled, the other not: still cold
+    (folder / "stepper.plant_steps-0123.o.12.0.tmp").write_bytes(b"")
+    notice_compilation()                         # an object file being written, no record yet: still cold
     assert "compiling" in capsys.readouterr().err
-    (folder / "stepper.plant_steps-131.py311.nbi").write_bytes(b"")
+    (folder / "stepper.plant_steps-0123.json").write_text("{}")
     notice_compilation()
     assert capsys.readouterr().err == ""
 
 
-def test_defining_the_kernels_does_not_make_the_cache_look_warm(tmp_path):
-    # numba creates each kernel's cache folder when the kernel is defined, before anything is compiled
-    code = "import plant_models.gripper; from plant_models import jit; print(jit.cache_is_warm())"
+def test_defining_the_kernels_neither_compiles_nor_imports_numba(tmp_path):
+    # defining a kernel makes nothing: numba is imported on the first compile, not at import, so a run whose
+    # kernels are compiled already never imports it
+    code = ("import sys, plant_models.gripper; from plant_models import jit; "
+            "print(jit.cache_is_warm(), 'numba' in sys.modules)")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=str(ROOT), timeout=120,
                           env=dict(os.environ, HCM_CACHE_DIR=str(tmp_path), PYTHONPATH=str(ROOT)))
     assert done.returncode == 0, done.stderr
-    assert done.stdout.split() == [str(jit.KERNEL != "compiled")]
-    assert jit.KERNEL != "compiled" or list((tmp_path / "numba").iterdir())     # the folders are there, empty
+    assert done.stdout.split() == [str(jit.KERNEL != "compiled"), "False"]
+    assert list(tmp_path.iterdir()) == []
 
 
-def test_a_plant_run_imports_neither_scipy_linalg_nor_matplotlib():
-    # A scene builds and imports only what it uses: the compiled plant needs numpy and numba, not scipy.linalg
-    # (numba's BLAS probe is skipped: plant_models/jit.py) nor scipy.integrate (the scipy method only), and the run
-    # without a plot never imports matplotlib.
+def test_a_plant_run_imports_neither_numba_scipy_linalg_nor_matplotlib():
+    # A scene builds and imports only what it uses: the compiled plant, once compiled, needs numpy and llvmlite, not
+    # numba (plant_models/native.py), scipy.linalg or scipy.integrate (the scipy method only), and the run without
+    # a plot never imports matplotlib. The first run compiles the kernels if this machine has not yet.
     code = ("import sys\n"
             "from cosim.commands.run import main\n"
             "from cosim.cli import build_parser\n"
             "args = build_parser('run').parse_args(['run', sys.argv[1], '--out', sys.argv[2], '--no-plot',"
             " '--no-progress'])\n"
             "assert main(args) == 0\n"
-            "print('imported:', *(m for m in ('scipy.linalg', 'scipy.integrate', 'matplotlib') if m in sys.modules))\n")
+            "print('imported:', *(m for m in ('numba', 'scipy.linalg', 'scipy.integrate', 'matplotlib')"
+            " if m in sys.modules))\n")
     with tempfile.TemporaryDirectory() as tmp:
-        done = subprocess.run([sys.executable, "-c", code, str(ROOT / "scenes" / "pneumatic_snap.toml"),
-                               str(Path(tmp) / "out")], capture_output=True, text=True, cwd=str(ROOT),
-                              env=dict(os.environ, PYTHONPATH=str(ROOT)), timeout=600)
-    assert done.returncode == 0, done.stderr
+        for run in ("first", "second"):
+            done = subprocess.run([sys.executable, "-c", code, str(ROOT / "scenes" / "pneumatic_snap.toml"),
+                                   str(Path(tmp) / run)], capture_output=True, text=True, cwd=str(ROOT),
+                                  env=dict(os.environ, PYTHONPATH=str(ROOT)), timeout=600)
+            assert done.returncode == 0, done.stderr
     assert done.stdout.strip().splitlines()[-1] == "imported:"

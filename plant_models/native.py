@@ -1,0 +1,386 @@
+"""The compiled kernels run without numba's run-time: numba compiles each once, llvmlite loads the machine code after.
+
+Why. Importing numba, setting up its compiler context on the first call (``refresh``: every typing and lowering
+registry) and tearing it down at exit cost about 0.9 s per process, for a plant that then runs 0.6 s of the demo in
+0.03 s. A short ``hcm run`` waited mostly for numba.
+
+How. A kernel's first call with a new signature (the types of its arguments, as numba would type them) compiles a
+C-callable wrapper with ``numba.cfunc``: it rebuilds each array from a pointer and its shape, calls the kernel's
+njit dispatcher (which numba compiles and inlines as always) and writes the results to a buffer. The wrapper's machine
+code, one object file holding the kernel and everything it calls, is saved in ``native_dir()`` beside a JSON record
+of its signature and entry symbol. Every later call in this process, and every call in a later process, loads that
+object with llvmlite's MCJIT (numba's own dependency: ``numba._helperlib`` and the NRT supply the few C helpers the
+code refers to) and calls it through ctypes, which releases the GIL like ``nogil=True``. numba itself is imported
+only to compile, and for an argument the wrapper does not take (``Fallback``): then the kernel's njit dispatcher runs.
+
+The key. An object file is reused only by the same kernel sources (``jit.kernel_sources_digest``), the same numba and
+llvmlite versions and the same CPU (triple, name and features): what numba's own cache checks.
+"""
+
+import ctypes
+import hashlib
+import json
+import os
+import sys
+import threading
+
+import numpy as np
+
+ARRAY_DTYPES = {np.dtype(np.float64): "float64", np.dtype(np.int64): "int64", np.dtype(np.bool_): "boolean"}
+"""Array element types a wrapper takes (numba's names); any other array makes the call a fallback."""
+
+_WRAPPER = ctypes.CFUNCTYPE(None, *(ctypes.c_void_p,) * 6)      # (P, D, SF, SI, RF, RI): see _wrapper_source
+
+
+class Fallback(Exception):
+    """An argument the native wrapper does not take: the call goes to numba's dispatcher."""
+
+
+class Mismatch(Exception):
+    """The arguments do not fit this entry's signature: the kernel looks up (or compiles) the entry that fits."""
+
+
+_FLOATS = (float, np.float64)
+_INTS = (int, np.int64, bool, np.bool_)
+
+
+def signature(args):
+    """The codes of ``args`` as numba types them: 'f' float64, 'i' int64, 'b' bool, 'float64:2' a C-contiguous,
+    writeable, aligned 2-D float64 array. Raises Fallback for anything else (a tuple, a strided view, float32, ...)."""
+    return tuple(_code(a) for a in args)
+
+
+def _code(a):
+    t = type(a)
+    if t is float or t is np.float64:
+        return "f"
+    if t is bool or t is np.bool_:
+        return "b"
+    if t is int or t is np.int64:
+        return "i"
+    if t is np.ndarray:
+        flags = a.flags
+        dtype = ARRAY_DTYPES.get(a.dtype)
+        if dtype is not None and flags.c_contiguous and flags.writeable and flags.aligned:
+            return f"{dtype}:{a.ndim}"
+    raise Fallback(t.__name__)
+
+
+class Entry:
+    """One compiled signature of one kernel, loaded: ``entry(args)`` runs it. The pointer, shape and scalar buffers
+    are per thread (ctypes releases the GIL during the call)."""
+
+    def __init__(self, address, codes, returns, as_tuple):
+        self.codes = codes
+        self.returns = returns
+        self.as_tuple = as_tuple
+        self._fn = _WRAPPER(address)
+        self._arrays = [k for k, c in enumerate(codes) if ":" in c]
+        self._ndims = [int(codes[k].split(":")[1]) for k in self._arrays]
+        self._floats = [k for k, c in enumerate(codes) if c == "f"]
+        self._ints = [k for k, c in enumerate(codes) if c in ("i", "b")]
+        self._local = threading.local()
+
+    def _buffers(self):
+        b = self._local.__dict__.get("b")
+        if b is None:
+            n_float_ret = sum(r == "f" for r in self.returns)
+            b = _Buffers(self._ndims, len(self._floats), len(self._ints), n_float_ret, len(self.returns) - n_float_ret)
+            self._local.b = b
+        return b
+
+    def __call__(self, args):
+        """Run on ``args``; raises Mismatch (nothing run) when they do not have this entry's signature."""
+        if len(args) != len(self.codes):
+            raise Mismatch(len(args))
+        b = self._buffers()
+        seen = b.seen
+        for slot, k in enumerate(self._arrays):
+            a = args[k]
+            if a is not seen[slot]:                    # a new array object: check it, take its pointer and shape
+                try:
+                    fits = _code(a) == self.codes[k]
+                except Fallback:
+                    fits = False
+                if not fits:
+                    raise Mismatch(k)
+                seen[slot] = a
+                b.P[slot] = a.ctypes.data
+                d = b.dim_at[slot]
+                for j, n in enumerate(a.shape):
+                    b.D[d + j] = n
+        for slot, k in enumerate(self._floats):
+            if type(args[k]) not in _FLOATS:
+                raise Mismatch(k)
+            b.SF[slot] = args[k]
+        for slot, k in enumerate(self._ints):
+            if type(args[k]) not in _INTS or (type(args[k]) in (bool, np.bool_)) != (self.codes[k] == "b"):
+                raise Mismatch(k)
+            b.SI[slot] = args[k]
+        self._fn(b.P_addr, b.D_addr, b.SF_addr, b.SI_addr, b.RF_addr, b.RI_addr)
+        return self._results(b)
+
+    def _results(self, b):
+        out = []
+        f = i = 0
+        for r in self.returns:
+            if r == "f":
+                out.append(b.RF[f])
+                f += 1
+            else:
+                out.append(bool(b.RI[i]) if r == "b" else b.RI[i])
+                i += 1
+        if self.as_tuple:
+            return tuple(out)
+        return out[0] if out else None
+
+
+class _Buffers:
+    """ctypes arrays a wrapper reads its arguments from and writes its results to, and the arrays last passed."""
+
+    def __init__(self, ndims, n_floats, n_ints, n_float_ret, n_int_ret):
+        self.P = (ctypes.c_void_p * max(len(ndims), 1))()
+        self.D = (ctypes.c_int64 * max(sum(ndims), 1))()
+        self.SF = (ctypes.c_double * max(n_floats, 1))()
+        self.SI = (ctypes.c_int64 * max(n_ints, 1))()
+        self.RF = (ctypes.c_double * max(n_float_ret, 1))()
+        self.RI = (ctypes.c_int64 * max(n_int_ret, 1))()
+        self.seen = [None] * len(ndims)
+        self.dim_at = [sum(ndims[:k]) for k in range(len(ndims))]
+        self.P_addr, self.D_addr = ctypes.addressof(self.P), ctypes.addressof(self.D)
+        self.SF_addr, self.SI_addr = ctypes.addressof(self.SF), ctypes.addressof(self.SI)
+        self.RF_addr, self.RI_addr = ctypes.addressof(self.RF), ctypes.addressof(self.RI)
+
+
+# --- the object files: where they are kept, and what makes one reusable ---------------------------------------
+
+def native_dir(cache_root, digest):
+    """The folder of this code's object files under the kernel cache."""
+    return os.path.join(cache_root, "native", digest)
+
+
+def _machine():
+    """What an object file is valid for besides the sources: this CPU and these numba and llvmlite versions."""
+    import llvmlite
+    import llvmlite.binding as ll
+
+    from importlib.metadata import version
+    return {"triple": ll.get_process_triple(), "cpu": ll.get_host_cpu_name(),
+            "features": ll.get_host_cpu_features().flatten(), "llvmlite": llvmlite.__version__,
+            "numba": version("numba"), "python": sys.version.split()[0]}
+
+
+def _stem(name, codes, machine):
+    h = hashlib.sha256(json.dumps([name, list(codes), machine], sort_keys=True).encode()).hexdigest()[:20]
+    return f"{name}-{h}"
+
+
+class Library:
+    """The object files of one cache folder: loaded into llvmlite on demand, compiled with numba when missing."""
+
+    def __init__(self, folder):
+        self.folder = folder
+        self._machine = None
+        self._engines = []            # kept alive: the loaded code lives in them
+        self._lock = threading.Lock()
+
+    def entry(self, kernel, codes):
+        """The loaded Entry of ``kernel`` for ``codes``: from its object file, compiled first if there is none.
+        Raises Fallback when the kernel's results at this signature are not scalars (numba's dispatcher runs it)."""
+        with self._lock:
+            if self._machine is None:
+                self._machine = _machine()
+            stem = os.path.join(self.folder, _stem(kernel.qualified_name, codes, self._machine))
+            record = _read_record(stem)
+            if record is None:
+                record = _compile(kernel, codes, stem)
+            if record.get("returns") is None:
+                raise Fallback("results")
+            with open(stem + ".o", "rb") as f:
+                address = self._load(f.read(), record["symbol"])
+            return Entry(address, codes, tuple(record["returns"]), record["tuple"])
+
+    def _load(self, obj, symbol):
+        import llvmlite.binding as ll
+
+        _runtime()
+        target = ll.Target.from_default_triple()
+        machine = target.create_target_machine(cpu=ll.get_host_cpu_name(), features=ll.get_host_cpu_features().flatten(),
+                                               opt=3, codemodel="jitdefault")
+        engine = ll.create_mcjit_compiler(ll.parse_assembly(""), machine)
+        engine.add_object_file(ll.ObjectFileRef.from_data(obj))
+        engine.finalize_object()
+        address = engine.get_function_address(symbol)
+        if not address:
+            raise RuntimeError(f"{symbol} is missing from its object file")
+        self._engines.append(engine)
+        return address
+
+
+def _read_record(stem):
+    try:
+        with open(stem + ".json") as f:
+            record = json.load(f)
+        if record.get("returns") is not None and not os.path.exists(stem + ".o"):
+            return None
+        return record
+    except (OSError, ValueError):
+        return None
+
+
+def _write_atomically(path, data):
+    tmp = f"{path}.{os.getpid()}.{threading.get_ident()}.tmp"
+    with open(tmp, "wb") as f:
+        f.write(data)
+    os.replace(tmp, path)
+
+
+# --- compiling: numba, once per kernel, signature and machine ---------------------------------------------------
+
+def _numba_type(numba, code):
+    if code == "f":
+        return numba.float64
+    if code == "i":
+        return numba.int64
+    if code == "b":
+        return numba.boolean
+    dtype, ndim = code.split(":")
+    return numba.types.Array(getattr(numba, dtype), int(ndim), "C")
+
+
+def _return_codes(numba, rtype):
+    """('f', 'i', ...) for a scalar or a tuple of scalars, () for None; None for anything else."""
+    types = numba.types
+    parts = list(rtype) if isinstance(rtype, types.BaseTuple) else [rtype]
+    if isinstance(rtype, types.NoneType):
+        return [], False
+    codes = []
+    for t in parts:
+        if isinstance(t, types.Boolean):
+            codes.append("b")
+        elif isinstance(t, types.Integer):
+            codes.append("i")
+        elif isinstance(t, types.Float):
+            codes.append("f")
+        else:
+            return None, False
+    return codes, isinstance(rtype, types.BaseTuple)
+
+
+def _wrapper_source(codes, returns, as_tuple):
+    """``w(P, D, SF, SI, RF, RI)``: arrays from the pointers P and shapes D, scalars from SF (floats) and SI (ints
+    and bools); calls ``fn``; its float results into RF, its int and bool results into RI, in order."""
+    lines = ["def w(P, D, SF, SI, RF, RI):"]
+    p = d = f = i = 0
+    for k, code in enumerate(codes):
+        if code == "f":
+            lines.append(f"    a{k} = SF[{f}]")
+            f += 1
+        elif code in ("i", "b"):
+            lines.append(f"    a{k} = SI[{i}]" + (" != 0" if code == "b" else ""))
+            i += 1
+        else:
+            dtype, ndim = code.split(":")
+            shape = "".join(f"D[{d + j}], " for j in range(int(ndim)))
+            lines.append(f"    a{k} = carray(P[{p}], ({shape}), {dtype})")
+            p += 1
+            d += int(ndim)
+    call = f"fn({', '.join(f'a{k}' for k in range(len(codes)))})"
+    if not returns:
+        lines.append(f"    {call}")
+        return "\n".join(lines) + "\n"
+    lines.append(f"    r = {call}")
+    f = i = 0
+    for k, r in enumerate(returns):
+        value = f"r[{k}]" if as_tuple else "r"
+        if r == "f":
+            lines.append(f"    RF[{f}] = {value}")
+            f += 1
+        else:
+            lines.append(f"    RI[{i}] = {value}")
+            i += 1
+    return "\n".join(lines) + "\n"
+
+
+def _compile(kernel, codes, stem):
+    """Compile ``kernel`` at ``codes`` with numba, write its object file and record; returns the record."""
+    from plant_models import jit
+
+    numba = jit.numba_module()
+    types = numba.types
+    dispatcher = kernel.dispatcher
+    argtypes = tuple(_numba_type(numba, c) for c in codes)
+    dispatcher.compile(argtypes)
+    returns, as_tuple = _return_codes(numba, dispatcher.overloads[argtypes].signature.return_type)
+    record = {"kernel": kernel.qualified_name, "codes": list(codes), "returns": returns, "tuple": as_tuple}
+    if returns is not None:
+        namespace = {"fn": dispatcher, "carray": numba.carray, "float64": numba.float64, "int64": numba.int64,
+                     "boolean": numba.boolean}
+        exec(compile(_wrapper_source(codes, returns, as_tuple), f"<native wrapper of {kernel.qualified_name}>",
+                     "exec"), namespace)
+        sig = types.void(types.CPointer(types.voidptr), types.CPointer(types.int64), types.CPointer(types.float64),
+                         types.CPointer(types.int64), types.CPointer(types.float64), types.CPointer(types.int64))
+        wrapper = numba.cfunc(sig, nopython=True, error_model="numpy")(namespace["w"])
+        obj, _bitcode = wrapper._library.serialize_using_object_code()[2]
+        record["symbol"] = wrapper.native_name
+        os.makedirs(os.path.dirname(stem), exist_ok=True)
+        _write_atomically(stem + ".o", obj)
+    os.makedirs(os.path.dirname(stem), exist_ok=True)
+    _write_atomically(stem + ".json", json.dumps(record, indent=1).encode())
+    return record
+
+
+# --- the run-time the loaded code calls: numba's C helpers, without numba --------------------------------------
+
+_RUNTIME = []
+
+
+def _runtime():
+    """Register with llvmlite the symbols numba's generated code refers to (as numba does at its own start): its C
+    helpers (``numba._helperlib``, ``numba._dynfunc``), the NRT's allocator (``_nrt_python``, set to CPython's raw
+    allocator), None and the built-in exceptions. The extension modules are loaded from numba's folder without
+    importing the numba package; a later ``import numba`` finds and reuses them."""
+    if _RUNTIME:
+        return
+    import builtins
+
+    import llvmlite.binding as ll
+
+    helperlib = _extension("numba._helperlib")
+    dynfunc = _extension("numba._dynfunc")
+    nrt = _extension("numba.core.runtime._nrt_python")
+    nrt.memsys_use_cpython_allocator()
+    ll.initialize_native_target()
+    ll.initialize_native_asmprinter()
+    ll.add_symbol("_Py_NoneStruct", id(None))
+    for helpers in (helperlib.c_helpers, dynfunc.c_helpers):
+        for name, address in helpers.items():
+            ll.add_symbol("numba_" + name, address)
+    for obj in builtins.__dict__.values():
+        if isinstance(obj, type) and issubclass(obj, BaseException):
+            ll.add_symbol(f"PyExc_{obj.__name__}", id(obj))
+    for name, address in nrt.c_helpers.items():
+        ll.add_symbol(name if name.startswith("_") else "NRT_" + name, address)
+    _RUNTIME.append(True)
+
+
+def _extension(name):
+    """The C extension module ``name`` of the numba package, imported without running numba's ``__init__``."""
+    if name in sys.modules:
+        return sys.modules[name]
+    import importlib.machinery
+    import importlib.util
+
+    root = os.path.dirname(importlib.util.find_spec("numba").origin)
+    *folders, leaf = name.split(".")[1:]
+    folder = os.path.join(root, *folders)
+    for suffix in importlib.machinery.EXTENSION_SUFFIXES:
+        path = os.path.join(folder, leaf + suffix)
+        if os.path.exists(path):
+            loader = importlib.machinery.ExtensionFileLoader(name, path)
+            spec = importlib.util.spec_from_file_location(name, path, loader=loader)
+            module = importlib.util.module_from_spec(spec)
+            loader.exec_module(module)
+            sys.modules[name] = module
+            return module
+    raise ImportError(f"numba's extension {name} is not in {folder}")

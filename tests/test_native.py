@@ -1,0 +1,133 @@
+"""The native route (plant_models/native.py): numba's machine code loaded by llvmlite, against numba's own route and
+the Python functions, for the calls it takes and the ones it hands to numba."""
+
+import json
+import os
+import pickle
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from plant_models import jit, stepper, valve
+
+ROOT = Path(__file__).resolve().parents[1]
+
+pytestmark = pytest.mark.skipif(jit.ROUTE != "native", reason="the native route runs only with numba installed")
+
+TRACE = """
+import sys
+import numpy as np
+from plant_models import jit
+from tests.plant_helpers import demo_trace
+assert jit.ROUTE == sys.argv[1], jit.ROUTE
+states, outputs, events, stats = demo_trace("esdirk3")
+np.save(sys.argv[2], np.hstack([states, outputs]))
+print('numba' in sys.modules)
+"""
+
+
+def _trace(route, path, cache=None):
+    env = dict(os.environ, HCM_KERNEL={"native": "compiled"}.get(route, route), PYTHONPATH=str(ROOT))
+    if cache is not None:
+        env["HCM_CACHE_DIR"] = str(cache)
+    done = subprocess.run([sys.executable, "-c", TRACE, route, str(path)], capture_output=True, text=True,
+                          env=env, cwd=str(ROOT), timeout=900)
+    assert done.returncode == 0, done.stderr
+    return np.load(path), done.stdout.split()[-1] == "True"
+
+
+def test_the_native_route_runs_numbas_code_bit_for_bit(tmp_path):
+    # the same machine code, called through a C wrapper instead of numba's dispatcher: the demo's every state and
+    # output at every communication point are identical, and a process whose kernels are compiled never imports numba
+    by_numba, _ = _trace("numba", tmp_path / "numba.npy")
+    _trace("native", tmp_path / "warm.npy")                  # compiles on a cold cache
+    native, imported = _trace("native", tmp_path / "native.npy")
+    assert np.array_equal(native, by_numba)
+    assert not imported
+
+
+def _history():
+    times = np.array([0.0, 0.1, 0.2, 0.35])
+    values = np.array([0.0, 1.0, 0.5, 0.0])
+    return times, values
+
+
+def test_a_call_the_wrapper_does_not_take_goes_to_numba_with_the_same_answer():
+    times, values = _history()
+    strided = np.repeat(times, 2)[::2]                       # a view with a stride: numba's dispatcher takes it
+    assert not strided.flags.c_contiguous
+    frozen = times.copy()                                    # read-only: numba types it so, the wrapper does not
+    frozen.flags.writeable = False
+    for t in (0.05, 0.1, 0.3, 1.0):
+        expected = valve.command_at.py_func(times, values, 4, t)
+        assert valve.command_at(times, values, 4, t) == expected
+        assert valve.command_at(strided, values, 4, t) == expected
+        assert valve.command_at(frozen, values, 4, t) == expected
+
+
+def test_each_signature_gets_its_own_entry():
+    # an int where a float was: numba types it int64 and compiles another specialisation; so does the native route
+    times, values = _history()
+    assert valve.command_at(times, values, 4, 0.2) == 0.5
+    assert valve.command_at(times, values, 4, 1) == 0.0
+    assert valve.command_at(times, values, np.int64(2), 0.2) == 1.0
+    codes = set(valve.command_at._entries)
+    assert ("float64:1", "float64:1", "i", "f") in codes and ("float64:1", "float64:1", "i", "i") in codes
+
+
+def test_threads_calling_one_kernel_keep_their_own_arguments_and_results():
+    # ctypes releases the GIL during the call, so each thread has its own argument and result buffers
+    times, values = _history()
+    grid = np.linspace(-0.1, 0.5, 997)
+    expected = [valve.command_at.py_func(times, values, 4, float(t)) for t in grid]
+    wrong = []
+
+    def work(offset):
+        mine = times + 0.0                                   # each thread its own array objects too
+        for k in range(3000):
+            i = (k * 7 + offset) % grid.size
+            got = valve.command_at(mine if k % 2 else times, values, 4, float(grid[i]))
+            if got != expected[i]:
+                wrong.append((offset, i, got))
+
+    threads = [threading.Thread(target=work, args=(n,)) for n in range(4)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    assert wrong == []
+
+
+def test_a_kernel_pickles_as_a_reference():
+    assert pickle.loads(pickle.dumps(stepper.plant_step)) is stepper.plant_step
+
+
+LOAD = """
+import numpy as np
+from plant_models import jit, valve
+print(valve.command_at(np.array([0.0, 1.0]), np.array([2.0, 3.0]), 2, 1.5))
+"""
+
+
+def test_a_damaged_record_is_compiled_again(tmp_path):
+    # a record that does not parse (a disk that filled up, an edit by hand) is not trusted: the kernel is compiled
+    # again and its record rewritten
+    env = dict(os.environ, HCM_CACHE_DIR=str(tmp_path), PYTHONPATH=str(ROOT))
+
+    def run():
+        done = subprocess.run([sys.executable, "-c", LOAD], capture_output=True, text=True, env=env, cwd=str(ROOT),
+                              timeout=600)
+        assert done.returncode == 0, done.stderr
+        return done.stdout.split()
+
+    assert run() == ["3.0"]
+    folder = Path(env["HCM_CACHE_DIR"]) / "native" / jit.kernel_sources_digest()
+    record, = folder.glob("valve.command_at-*.json")
+    assert json.loads(record.read_text())["returns"] == ["f"]
+    record.write_text('{"kernel": "valve.comm')
+    assert run() == ["3.0"]
+    assert json.loads(record.read_text())["returns"] == ["f"]
