@@ -112,7 +112,9 @@ def schedule_twin(scene):
     commands = sorted((c.t, name, value) for c in scene.commands for name, value in c.values.items())
     step, stop = exact(scene.macro_step), exact(scene.duration)
     stops = [float(exact(t)) for t, _, _ in commands if 0 < t < stop] + [float(stop)]
-    return ReplayTwin(scene, commands, np.union1d(macro_grid(step, stop), stops)).start()
+    grid = np.sort(np.concatenate((macro_grid(step, stop), stops)))
+    # sorted and unique, as np.union1d (which imports numpy.ma, 0.03 s of a short run, to ask if it is masked)
+    return ReplayTwin(scene, commands, grid[np.concatenate(([True], grid[1:] != grid[:-1]))]).start()
 
 
 def macro_grid(step, stop):

@@ -164,10 +164,22 @@ def _machine():
     import llvmlite
     import llvmlite.binding as ll
 
-    from importlib.metadata import version
     return {"triple": ll.get_process_triple(), "cpu": ll.get_host_cpu_name(),
             "features": ll.get_host_cpu_features().flatten(), "llvmlite": llvmlite.__version__,
-            "numba": version("numba"), "python": sys.version.split()[0]}
+            "numba": _numba_version(), "python": sys.version.split()[0]}
+
+
+def _numba_version():
+    """numba's installed version, from its dist-info folder's name (importlib.metadata costs 0.03 s to import)."""
+    import importlib.util
+
+    package = os.path.dirname(importlib.util.find_spec("numba").origin)
+    site = os.path.dirname(package)
+    names = [n for n in os.listdir(site) if n.startswith("numba-") and n.endswith((".dist-info", ".egg-info"))]
+    if len(names) == 1:
+        return names[0].removesuffix(".dist-info").removesuffix(".egg-info").split("-")[1]
+    from importlib.metadata import version
+    return version("numba")
 
 
 def _stem(name, codes, machine):
