@@ -127,6 +127,9 @@ class FabricStack:
         self.fabric_shapes = {id(s) for sheet in self.sheets for _, s in sheet}
         self.min_feature = fingers.pad_radius + 0.5 * p.thickness
         self.mass = p.sheets * p.sheet_mass
+        acc = fingers.access                                 # Chipmunk's own transform on the raw body pointers
+        self._to_world = acc.local_to_world
+        self._ends = [[(acc.handle(b), tuple(s.a), tuple(s.b), s.radius) for b, s in sheet] for sheet in self.sheets]
 
     # ---- what the fingers read -----------------------------------------------------------------------------------
     def contacts(self, pads):
@@ -158,7 +161,12 @@ class FabricStack:
     def lifted(self):
         """Indices (0 = bottom) of the sheets whose lowest point is ``lifted_margin`` above the stack's first top."""
         level = self.stack_top + self.params.lifted_margin
-        return [i for i, sheet in enumerate(self.sheets) if min(_lowest(s) for _, s in sheet) > level]
+        return [i for i, ends in enumerate(self._ends) if self._lowest_of(ends) > level]
+
+    def _lowest_of(self, ends):
+        """Lowest point of a sheet's segments in the world, m: ``_lowest`` of each, on the raw body pointers."""
+        to_world = self._to_world
+        return min(min(to_world(h, a).y, to_world(h, b).y) - r for h, a, b, r in ends)
 
     def held(self, fingers):
         """The top sheet is held: the pads pinch it and it is lifted."""

@@ -296,6 +296,7 @@ class _Access:
             self.position, self.rotation = lib.cpBodyGetPosition, lib.cpBodyGetRotation
             self.velocity, self.angular_velocity = lib.cpBodyGetVelocity, lib.cpBodyGetAngularVelocity
             self.angle, self.set_force, self.set_torque = lib.cpBodyGetAngle, lib.cpBodySetForce, lib.cpBodySetTorque
+            self.local_to_world = lib.cpBodyLocalToWorld
             self.space_step = (lib.cpSpaceStep, space._space)
             return
         self.handle = lambda body: body
@@ -304,6 +305,7 @@ class _Access:
         self.angle = lambda b: b.angle
         self.set_force = lambda b, f: setattr(b, "force", f)
         self.set_torque = lambda b, t: setattr(b, "torque", t)
+        self.local_to_world = lambda b, v: b.local_to_world(v)
         self.space_step = (type(space).step, space)
 
 
