@@ -46,7 +46,8 @@ _INTS = (int, np.int64, bool, np.bool_)
 
 def signature(args):
     """The codes of ``args`` as numba types them: 'f' float64, 'i' int64, 'b' bool, 'float64:2' a C-contiguous,
-    writeable, aligned 2-D float64 array. Raises Fallback for anything else (a tuple, a strided view, float32, ...)."""
+    writeable, aligned 2-D float64 array. Raises Fallback for anything else (a tuple, a strided view, a read-only
+    or 0-d array, float32, ...)."""
     return tuple(_code(a) for a in args)
 
 
@@ -61,14 +62,16 @@ def _code(a):
     if t is np.ndarray:
         flags = a.flags
         dtype = ARRAY_DTYPES.get(a.dtype)
-        if dtype is not None and flags.c_contiguous and flags.writeable and flags.aligned:
+        if dtype is not None and a.ndim > 0 and flags.c_contiguous and flags.writeable and flags.aligned:
             return f"{dtype}:{a.ndim}"
     raise Fallback(t.__name__)
 
 
 class Entry:
     """One compiled signature of one kernel, loaded: ``entry(args)`` runs it. The pointer, shape and scalar buffers
-    are per thread (ctypes releases the GIL during the call)."""
+    are per thread (ctypes releases the GIL during the call). An array passed again as the same object keeps the
+    pointer and shape read when it was first passed (a numpy array's data and shape are fixed: nothing here resizes
+    one in place)."""
 
     def __init__(self, address, codes, returns, as_tuple):
         self.codes = codes
