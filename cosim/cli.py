@@ -54,6 +54,18 @@ def main(argv=None):
     if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
         signal.signal(signal.SIGTERM, _terminate)
     verb = next((a for a in argv if not a.startswith("-")), None)
+    if verb == "run" and "--no-plot" not in argv:
+        from cosim import plot_worker
+        plot_worker.start_early()        # before the parser and the verb's imports: the plot's imports start sooner
+    try:
+        return _run(argv, verb)
+    finally:
+        if verb == "run":
+            from cosim import plot_worker
+            plot_worker.cancel_early()
+
+
+def _run(argv, verb):
     parser = build_parser(verb if verb in COMMANDS else None)
     args = parser.parse_args(argv)
     try:

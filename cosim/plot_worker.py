@@ -11,6 +11,7 @@ threaded process (a rig service, a test runner's timeout thread, numba's pool) t
 
 import os
 import pickle
+import signal
 import threading
 from dataclasses import dataclass
 
@@ -61,8 +62,13 @@ class PlotWorker:
         plot_run(path, result)
 
     def cancel(self):
-        """No plot after all (the run failed, or --no-plot): the child exits without drawing."""
+        """No plot after all (the run failed, or its command line did not parse): the child is stopped at once (it
+        has written nothing: it draws only once a job arrives)."""
         if self.pid is not None:
+            try:
+                os.kill(self.pid, signal.SIGKILL)
+            except OSError:
+                pass
             try:
                 os.close(self._write)
             except OSError:
@@ -77,11 +83,36 @@ class PlotWorker:
             return 1
 
 
+_EARLY = []
+
+
+def start_early():
+    """Fork the worker now, for the ``take`` of a later ``hcm run``: ``cosim.cli`` calls this before it parses the
+    command line and imports the verb, so that matplotlib's import starts a tenth of a second sooner."""
+    if not _EARLY:
+        _EARLY.append(PlotWorker())
+
+
+def take():
+    """The worker ``start_early`` forked, or a new one."""
+    return _EARLY.pop() if _EARLY else PlotWorker()
+
+
+def cancel_early():
+    """Stop a worker ``start_early`` forked that no run took (a command line that did not parse, an error)."""
+    while _EARLY:
+        _EARLY.pop().cancel()
+
+
 def _child(read):
-    """Import the plotting code and warm it up, then draw the job that arrives (exit 0), or exit 1 on an empty pipe or a failure."""
+    """Import the plotting code and, while the run still goes, warm it up; then draw the job that arrives (exit 0),
+    or exit 1 on an empty pipe or a failure."""
     try:
+        import select
+
         from cosim.plot import plot_run, warm_up
-        warm_up()
+        if not select.select([read], [], [], 0)[0]:      # the run is still going: load the fonts meanwhile
+            warm_up()
         with os.fdopen(read, "rb") as pipe:
             data = pipe.read()
         if not data:

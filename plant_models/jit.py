@@ -88,13 +88,14 @@ def cache_is_warm():
 
 
 def kernel_sources_digest():
-    """SHA-256 (hex, 20 digits) of every source file of this package that defines kernels."""
+    """SHA-256 (hex, 20 digits) of every source file of this package that defines kernels, and of the native
+    route's wrapper writer."""
     h = hashlib.sha256()
     for name in sorted(os.listdir(_PACKAGE_DIR)):
         if name.endswith(".py"):
             with open(os.path.join(_PACKAGE_DIR, name), "rb") as f:
                 text = f.read()
-            if b"@kernel" in text:
+            if b"@kernel" in text or name == "native.py":     # native.py writes the wrappers
                 h.update(name.encode() + b"\0" + text)
     return h.hexdigest()[:20]
 

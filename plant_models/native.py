@@ -7,8 +7,8 @@ registry) and tearing it down at exit cost about 0.9 s per process, for a plant 
 How. A kernel's first call with a new signature (the types of its arguments, as numba would type them) compiles a
 C-callable wrapper with ``numba.cfunc``: it rebuilds each array from a pointer and its shape, calls the kernel's
 njit dispatcher (which numba compiles and inlines as always) and writes the results to a buffer. The wrapper's machine
-code, one object file holding the kernel and everything it calls, is saved in ``native_dir()`` beside a JSON record
-of its signature and entry symbol. Every later call in this process, and every call in a later process, loads that
+code, one object file holding the kernel and everything it calls, is saved in ``native_dir()`` inside a JSON record
+with its signature, results and entry symbol. Every later call in this process, and every call in a later process, loads that
 object with llvmlite's MCJIT (numba's own dependency: ``numba._helperlib`` and the NRT supply the few C helpers the
 code refers to) and calls it through ctypes, which releases the GIL like ``nogil=True``. numba itself is imported
 only to compile, and for an argument the wrapper does not take (``Fallback``): then the kernel's njit dispatcher runs.
@@ -17,6 +17,7 @@ The key. An object file is reused only by the same kernel sources (``jit.kernel_
 llvmlite versions and the same CPU (triple, name and features): what numba's own cache checks.
 """
 
+import base64
 import ctypes
 import hashlib
 import json
@@ -200,19 +201,25 @@ class Library:
         self._lock = threading.Lock()
 
     def entry(self, kernel, codes):
-        """The loaded Entry of ``kernel`` for ``codes``: from its object file, compiled first if there is none.
-        Raises Fallback when the kernel's results at this signature are not scalars (numba's dispatcher runs it)."""
+        """The loaded Entry of ``kernel`` for ``codes``: from its record, compiled first if there is none (or one
+        that does not load). Raises Fallback when the kernel's results at this signature are not scalars."""
         with self._lock:
             if self._machine is None:
                 self._machine = _machine()
-            stem = os.path.join(self.folder, _stem(kernel.qualified_name, codes, self._machine))
-            record = _read_record(stem)
-            if record is None:
-                record = _compile(kernel, codes, stem)
-            if record.get("returns") is None:
-                raise Fallback("results")
-            with open(stem + ".o", "rb") as f:
-                address = self._load(f.read(), record["symbol"])
+            path = os.path.join(self.folder, _stem(kernel.qualified_name, codes, self._machine) + ".json")
+            record = _read_record(path)
+            for attempt in (1, 2):
+                if record is None:
+                    record = _compile(kernel, codes, path)
+                if record["returns"] is None:
+                    raise Fallback("results")
+                try:
+                    address = self._load(base64.b64decode(record["object"]), record["symbol"])
+                    break
+                except (RuntimeError, ValueError, KeyError, TypeError):
+                    if attempt == 2:
+                        raise
+                    record = None                # a damaged record: compiled again
             return Entry(address, codes, tuple(record["returns"]), record["tuple"])
 
     def _load(self, obj, symbol):
@@ -232,15 +239,15 @@ class Library:
         return address
 
 
-def _read_record(stem):
+def _read_record(path):
+    """The record at ``path`` (its signature, results, entry symbol and object code), or None if it is missing or
+    does not parse. One file, replaced whole: a reader never pairs one compile's symbol with another's object."""
     try:
-        with open(stem + ".json") as f:
+        with open(path) as f:
             record = json.load(f)
-        if record.get("returns") is not None and not os.path.exists(stem + ".o"):
-            return None
-        return record
     except (OSError, ValueError):
         return None
+    return record if isinstance(record, dict) and "returns" in record else None
 
 
 def _write_atomically(path, data):
@@ -317,8 +324,8 @@ def _wrapper_source(codes, returns, as_tuple):
     return "\n".join(lines) + "\n"
 
 
-def _compile(kernel, codes, stem):
-    """Compile ``kernel`` at ``codes`` with numba, write its object file and record; returns the record."""
+def _compile(kernel, codes, path):
+    """Compile ``kernel`` at ``codes`` with numba and write its record to ``path``; returns the record."""
     from plant_models import jit
 
     numba = jit.numba_module()
@@ -338,10 +345,9 @@ def _compile(kernel, codes, stem):
         wrapper = numba.cfunc(sig, nopython=True, error_model="numpy")(namespace["w"])
         obj, _bitcode = wrapper._library.serialize_using_object_code()[2]
         record["symbol"] = wrapper.native_name
-        os.makedirs(os.path.dirname(stem), exist_ok=True)
-        _write_atomically(stem + ".o", obj)
-    os.makedirs(os.path.dirname(stem), exist_ok=True)
-    _write_atomically(stem + ".json", json.dumps(record, indent=1).encode())
+        record["object"] = base64.b64encode(obj).decode("ascii")
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    _write_atomically(path, json.dumps(record).encode())
     return record
 
 

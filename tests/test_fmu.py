@@ -264,15 +264,19 @@ FRESH_SCRIPT = textwrap.dedent("""
             s.setReal([vr["inlet_valve_cmd"]], [1.0 if t >= T_OPEN - 1e-12 else 0.0])
             s.doStep(t, H)
             out["pressure"].append(s.getReal([p])[0]); out["gap"].append(s.getReal([g])[0])
+        s.terminate()
     except Exception as exc:
         out["error"] = str(exc)
+    finally:
+        s.freeInstance()                   # an importer frees what it instantiated (fmi2FreeInstance)
     print(json.dumps(out))
 """)
 
 
 def _fresh(python, fmu, script):
-    done = subprocess.run([str(python), str(script), str(fmu), str(T_OPEN), str(H), str(round(T_STOP / H))],
-                          capture_output=True, text=True, timeout=300)
+    # -X faulthandler: should the process abort, its stderr says where in Python it was
+    done = subprocess.run([str(python), "-X", "faulthandler", str(script), str(fmu), str(T_OPEN), str(H),
+                           str(round(T_STOP / H))], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     return json.loads(done.stdout.strip().splitlines()[-1])
 

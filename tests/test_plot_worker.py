@@ -40,3 +40,41 @@ def test_a_single_threaded_process_forks_and_the_child_draws(tmp_path):
 
 def test_a_threaded_process_does_not_fork_and_draws_itself(tmp_path):
     assert _draw(tmp_path, "thread") == ["False", "True"]
+
+
+EARLY = textwrap.dedent("""
+    import os, sys
+    from cosim import plot_worker
+
+    plot_worker.start_early()                  # what cosim.cli does for `hcm run` before it parses the line
+    pid = plot_worker._EARLY[0].pid
+    code = None
+    if sys.argv[1] == "bad":
+        from cosim.cli import main
+        try:
+            code = main(["run", "scenes/pneumatic_snap.toml"])      # no --out: refused by the parser
+        except SystemExit as exc:
+            code = exc.code
+        plot_worker.cancel_early()             # cosim.cli's finally
+    else:
+        taken = plot_worker.take()
+        assert taken.pid == pid and plot_worker._EARLY == []
+        taken.cancel()
+    try:
+        os.waitpid(pid, os.WNOHANG)
+        reaped = False
+    except ChildProcessError:
+        reaped = True
+    print(pid is not None, reaped, code)
+""")
+
+
+def test_an_early_worker_is_taken_by_the_run_or_stopped_and_reaped():
+    # cosim.cli forks the plot worker before it parses `hcm run`'s line; a line that does not parse leaves no child
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    for mode, code in (("bad", "2"), ("take", "None")):
+        r = subprocess.run([sys.executable, "-c", EARLY, mode], capture_output=True, text=True, timeout=120,
+                           cwd=str(root))
+        assert r.returncode == 0, r.stderr
+        assert r.stdout.split() == ["True", "True", code]

@@ -28,10 +28,8 @@ def main(args):
     started = timing.process_start()
     plotter = None
     if not args.no_plot:
-        import numpy  # noqa: F401      the run needs it anyway; imported before the fork, the child has it too
-
-        from cosim.plot_worker import PlotWorker
-        plotter = PlotWorker()           # before any thread: it imports matplotlib while the run goes
+        from cosim import plot_worker
+        plotter = plot_worker.take()     # before any thread: it imports matplotlib while the run goes
     try:
         from controller.outdir import claim
         from cosim.output import write_results
