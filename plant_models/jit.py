@@ -178,6 +178,17 @@ def numba_module():
 
 
 _LIBRARIES = {}
+_NATIVE_FAILED = []
+
+
+def _native_failed(exc):
+    """The native route cannot load here: numba's own route for the rest of the process, said once."""
+    if not _NATIVE_FAILED:
+        import warnings
+
+        _NATIVE_FAILED.append(str(exc))
+        warnings.warn(f"hcm: the compiled kernels cannot be loaded without numba here ({exc}); numba runs them "
+                      "(correct, about 0.9 s more per process)", RuntimeWarning, stacklevel=3)
 
 
 def _library():
@@ -233,8 +244,11 @@ class Kernel:
             return self.dispatcher(*args)
         if codes not in self._entries:
             try:
-                self._entries[codes] = _library().entry(self, codes)
+                self._entries[codes] = None if _NATIVE_FAILED else _library().entry(self, codes)
             except native.Fallback:              # results the wrapper cannot return (an array): numba's route
+                self._entries[codes] = None
+            except (ImportError, OSError, RuntimeError) as exc:     # this platform's llvmlite or numba layout
+                _native_failed(exc)
                 self._entries[codes] = None
         entry = self._entries[codes]
         if entry is None:

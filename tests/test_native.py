@@ -131,3 +131,27 @@ def test_a_damaged_record_is_compiled_again(tmp_path):
     record.write_text('{"kernel": "valve.comm')
     assert run() == ["3.0"]
     assert json.loads(record.read_text())["returns"] == ["f"]
+
+
+BROKEN = """
+import warnings
+import numpy as np
+from plant_models import jit, native, valve
+
+def broken(name):
+    raise ImportError(f"no {name} here")
+
+native._extension = broken                   # as on a platform whose numba keeps its C helpers elsewhere
+with warnings.catch_warnings(record=True) as caught:
+    warnings.simplefilter("always")
+    got = [valve.command_at(np.array([0.0, 1.0]), np.array([2.0, 3.0]), 2, t) for t in (0.5, 1.5)]
+print(got, len([w for w in caught if "cannot be loaded without numba" in str(w.message)]))
+"""
+
+
+def test_a_platform_where_the_native_route_cannot_load_runs_numbas_route_and_says_so_once(tmp_path):
+    env = dict(os.environ, HCM_CACHE_DIR=str(tmp_path), PYTHONPATH=str(ROOT))
+    done = subprocess.run([sys.executable, "-c", BROKEN], capture_output=True, text=True, env=env, cwd=str(ROOT),
+                          timeout=600)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["[2.0,", "3.0]", "1"]
