@@ -155,12 +155,19 @@ _NUMBA = []
 _NUMBA_LOCK = threading.RLock()
 
 
+class NumbaUnavailable(ImportError):
+    """numba is installed but does not import: the kernels that are not compiled yet run as Python."""
+
+
 def numba_module():
     """numba, imported on first need (to compile, or on numba's route) and taught to see a :class:`Kernel` as its
     njit dispatcher, with this package's cache locator and without its BLAS probe."""
     with _NUMBA_LOCK:
         if not _NUMBA:
-            import numba
+            try:
+                import numba
+            except ImportError as exc:           # installed but broken (e.g. against an unsupported numpy)
+                raise NumbaUnavailable(str(exc)) from exc
             from numba.core import types
             from numba.core.typing.typeof import typeof_impl
 
@@ -179,6 +186,16 @@ def numba_module():
 
 _LIBRARIES = {}
 _NATIVE_FAILED = []
+_NUMBA_FAILED = []
+
+
+def _numba_unavailable(exc):
+    if not _NUMBA_FAILED:
+        import warnings
+
+        _NUMBA_FAILED.append(str(exc))
+        warnings.warn(f"hcm: numba does not import ({exc}): the kernels not compiled yet run as plain Python "
+                      "(correct, one to two orders slower)", RuntimeWarning, stacklevel=4)
 
 
 def _native_failed(exc):
@@ -231,7 +248,7 @@ class Kernel:
 
     def __call__(self, *args, **kwargs):
         if kwargs or ROUTE != "native":
-            return self.dispatcher(*args, **kwargs)
+            return self._by_numba(*args, **kwargs)
         entry = self._last
         if entry is not None:
             try:
@@ -241,20 +258,29 @@ class Kernel:
         try:
             codes = native.signature(args)
         except native.Fallback:
-            return self.dispatcher(*args)
+            return self._by_numba(*args)
         if codes not in self._entries:
             try:
                 self._entries[codes] = None if _NATIVE_FAILED else _library().entry(self, codes)
-            except native.Fallback:              # results the wrapper cannot return (an array): numba's route
+            except (native.Fallback, NumbaUnavailable):     # an array result; or nothing to compile with
                 self._entries[codes] = None
             except (ImportError, OSError, RuntimeError) as exc:     # this platform's llvmlite or numba layout
                 _native_failed(exc)
                 self._entries[codes] = None
         entry = self._entries[codes]
         if entry is None:
-            return self.dispatcher(*args)
+            return self._by_numba(*args)
         self._last = entry
         return entry(args)
+
+    def _by_numba(self, *args, **kwargs):
+        """numba's dispatcher; where numba does not import, the Python function (said once)."""
+        try:
+            dispatcher = self.dispatcher
+        except NumbaUnavailable as exc:
+            _numba_unavailable(exc)
+            return self.py_func(*args, **kwargs)
+        return dispatcher(*args, **kwargs)
 
     def __reduce__(self):
         return _kernel_named, (self.__module__, self.__name__)

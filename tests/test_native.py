@@ -155,3 +155,27 @@ def test_a_platform_where_the_native_route_cannot_load_runs_numbas_route_and_say
                           timeout=600)
     assert done.returncode == 0, done.stderr
     assert done.stdout.split() == ["[2.0,", "3.0]", "1"]
+
+
+NO_NUMBA = """
+import sys, warnings
+import numpy as np
+from plant_models import jit, valve
+assert jit.KERNEL == "compiled"
+with warnings.catch_warnings(record=True) as caught:
+    warnings.simplefilter("always")
+    got = [float(valve.command_at(np.array([0.0, 1.0]), np.array([2.0, 3.0]), 2, t)) for t in (0.5, 1.5)]
+print(got, len([w for w in caught if "numba does not import" in str(w.message)]))
+"""
+
+
+def test_a_numba_that_does_not_import_leaves_the_uncompiled_kernels_in_python(tmp_path):
+    # nothing compiled in this cache and no numba to compile with: the Python function answers, and says why once
+    fake = tmp_path / "site" / "numba"          # installed but does not import (e.g. against an unsupported numpy)
+    fake.mkdir(parents=True)
+    (fake / "__init__.py").write_text("raise ImportError('this numba is broken')\n")
+    env = dict(os.environ, HCM_CACHE_DIR=str(tmp_path / "cache"), PYTHONPATH=f"{tmp_path / 'site'}:{ROOT}")
+    done = subprocess.run([sys.executable, "-c", NO_NUMBA], capture_output=True, text=True, env=env, cwd=str(ROOT),
+                          timeout=600)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["[2.0,", "3.0]", "1"]
