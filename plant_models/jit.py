@@ -186,34 +186,25 @@ def numba_module():
 
 _LIBRARIES = {}
 _NATIVE_FAILED = []
-_NUMBA_FAILED = []
+_SAID = set()
 
 
-def _numba_unavailable(exc):
-    if not _NUMBA_FAILED:
+def _say_once(what, message, stacklevel):
+    """A RuntimeWarning, once per process for each ``what``; ``stacklevel`` as warnings.warn's, from the caller."""
+    if what not in _SAID:
         import warnings
 
-        _NUMBA_FAILED.append(str(exc))
-        warnings.warn(f"hcm: numba does not import ({exc}): the kernels not compiled yet run as plain Python "
-                      "(correct, one to two orders slower)", RuntimeWarning, stacklevel=4)
-
-
-def _native_failed(exc):
-    """The native route cannot load here: numba's own route for the rest of the process, said once."""
-    if not _NATIVE_FAILED:
-        import warnings
-
-        _NATIVE_FAILED.append(str(exc))
-        warnings.warn(f"hcm: the compiled kernels cannot be loaded without numba here ({exc}); numba runs them "
-                      "(correct, about 0.9 s more per process)", RuntimeWarning, stacklevel=3)
+        _SAID.add(what)
+        warnings.warn(message, RuntimeWarning, stacklevel=stacklevel + 1)
 
 
 def _library():
-    """The native object files of this code (one per cache folder: HCM_CACHE_DIR may change between tests)."""
-    folder = native_dir()
-    lib = _LIBRARIES.get(folder)
+    """The native object files of this code, per cache root (HCM_CACHE_DIR may change between tests); the sources'
+    digest is read once for each."""
+    root = cache_root()
+    lib = _LIBRARIES.get(root)
     if lib is None:
-        lib = _LIBRARIES.setdefault(folder, native.Library(folder))
+        lib = _LIBRARIES.setdefault(root, native.Library(native_dir()))
     return lib
 
 
@@ -265,7 +256,9 @@ class Kernel:
             except (native.Fallback, NumbaUnavailable):     # an array result; or nothing to compile with
                 self._entries[codes] = None
             except (ImportError, OSError, RuntimeError) as exc:     # this platform's llvmlite or numba layout
-                _native_failed(exc)
+                _NATIVE_FAILED.append(str(exc))          # numba's route for the rest of the process
+                _say_once("native", f"hcm: the compiled kernels cannot be loaded without numba here ({exc}); numba "
+                                    "runs them (correct, about 0.9 s more per process)", stacklevel=2)
                 self._entries[codes] = None
         entry = self._entries[codes]
         if entry is None:
@@ -278,7 +271,8 @@ class Kernel:
         try:
             dispatcher = self.dispatcher
         except NumbaUnavailable as exc:
-            _numba_unavailable(exc)
+            _say_once("numba", f"hcm: numba does not import ({exc}): the kernels not compiled yet run as plain "
+                               "Python (correct, one to two orders slower)", stacklevel=3)
             return self.py_func(*args, **kwargs)
         return dispatcher(*args, **kwargs)
 

@@ -41,10 +41,6 @@ class Mismatch(Exception):
     """The arguments do not fit this entry's signature: the kernel looks up (or compiles) the entry that fits."""
 
 
-_FLOATS = (float, np.float64)
-_INTS = (int, np.int64, bool, np.bool_)
-
-
 def signature(args):
     """The codes of ``args`` as numba types them: 'f' float64, 'i' int64, 'b' bool, 'float64:2' a C-contiguous,
     writeable, aligned 2-D float64 array. Raises Fallback for anything else (a tuple, a strided view, a read-only
@@ -102,27 +98,29 @@ class Entry:
         for slot, k in enumerate(self._arrays):
             a = args[k]
             if a is not seen[slot]:                    # a new array object: check it, take its pointer and shape
-                try:
-                    fits = _code(a) == self.codes[k]
-                except Fallback:
-                    fits = False
-                if not fits:
-                    raise Mismatch(k)
+                self._check(a, k)
                 seen[slot] = a
                 b.P[slot] = a.ctypes.data
                 d = b.dim_at[slot]
                 for j, n in enumerate(a.shape):
                     b.D[d + j] = n
         for slot, k in enumerate(self._floats):
-            if type(args[k]) not in _FLOATS:
-                raise Mismatch(k)
+            self._check(args[k], k)
             b.SF[slot] = args[k]
         for slot, k in enumerate(self._ints):
-            if type(args[k]) not in _INTS or (type(args[k]) in (bool, np.bool_)) != (self.codes[k] == "b"):
-                raise Mismatch(k)
+            self._check(args[k], k)
             b.SI[slot] = args[k]
         self._fn(b.P_addr, b.D_addr, b.SF_addr, b.SI_addr, b.RF_addr, b.RI_addr)
         return self._results(b)
+
+    def _check(self, a, k):
+        """Raise Mismatch unless argument ``a`` has the code of argument ``k`` of this signature."""
+        try:
+            fits = _code(a) == self.codes[k]
+        except Fallback:
+            fits = False
+        if not fits:
+            raise Mismatch(k)
 
     def _results(self, b):
         out = []
@@ -173,12 +171,16 @@ def _machine():
             "numba": _numba_version(), "python": sys.version.split()[0]}
 
 
-def _numba_version():
-    """numba's installed version, from its dist-info folder's name (importlib.metadata costs 0.03 s to import)."""
+def _numba_folder():
+    """The installed numba package's folder, found without importing it."""
     import importlib.util
 
-    package = os.path.dirname(importlib.util.find_spec("numba").origin)
-    site = os.path.dirname(package)
+    return os.path.dirname(importlib.util.find_spec("numba").origin)
+
+
+def _numba_version():
+    """numba's installed version, from its dist-info folder's name (importlib.metadata costs 0.03 s to import)."""
+    site = os.path.dirname(_numba_folder())
     names = [n for n in os.listdir(site) if n.startswith("numba-") and n.endswith((".dist-info", ".egg-info"))]
     if len(names) == 1:
         return names[0].removesuffix(".dist-info").removesuffix(".egg-info").split("-")[1]
@@ -227,8 +229,8 @@ class Library:
 
         _runtime()
         target = ll.Target.from_default_triple()
-        machine = target.create_target_machine(cpu=ll.get_host_cpu_name(), features=ll.get_host_cpu_features().flatten(),
-                                               opt=3, codemodel="jitdefault")
+        machine = target.create_target_machine(cpu=self._machine["cpu"], features=self._machine["features"], opt=3,
+                                               codemodel="jitdefault")
         engine = ll.create_mcjit_compiler(ll.parse_assembly(""), machine)
         engine.add_object_file(ll.ObjectFileRef.from_data(obj))
         engine.finalize_object()
@@ -271,11 +273,12 @@ def _numba_type(numba, code):
 
 
 def _return_codes(numba, rtype):
-    """('f', 'i', ...) for a scalar or a tuple of scalars, () for None; None for anything else."""
+    """(codes, as_tuple) of a kernel's result type: codes 'f', 'i', 'b' of a scalar or of a tuple's elements, []
+    for None; codes None for anything else (an array: numba's route returns it)."""
     types = numba.types
-    parts = list(rtype) if isinstance(rtype, types.BaseTuple) else [rtype]
     if isinstance(rtype, types.NoneType):
         return [], False
+    parts = list(rtype) if isinstance(rtype, types.BaseTuple) else [rtype]
     codes = []
     for t in parts:
         if isinstance(t, types.Boolean):
@@ -392,9 +395,8 @@ def _extension(name):
     import importlib.machinery
     import importlib.util
 
-    root = os.path.dirname(importlib.util.find_spec("numba").origin)
     *folders, leaf = name.split(".")[1:]
-    folder = os.path.join(root, *folders)
+    folder = os.path.join(_numba_folder(), *folders)
     for suffix in importlib.machinery.EXTENSION_SUFFIXES:
         path = os.path.join(folder, leaf + suffix)
         if os.path.exists(path):
