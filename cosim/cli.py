@@ -54,15 +54,15 @@ def main(argv=None):
     if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
         signal.signal(signal.SIGTERM, _terminate)
     verb = next((a for a in argv if not a.startswith("-")), None)
-    if verb == "run" and "--no-plot" not in argv:
+    early = verb == "run" and "--no-plot" not in argv
+    if early:
         from cosim import plot_worker
         plot_worker.start_early()        # before the parser and the verb's imports: the plot's imports start sooner
     try:
         return _run(argv, verb)
     finally:
-        if verb == "run":
-            from cosim import plot_worker
-            plot_worker.cancel_early()
+        if early:
+            plot_worker.cancel_early()   # a worker no run took (the line did not parse, the run failed early)
 
 
 def _run(argv, verb):

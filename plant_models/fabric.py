@@ -109,7 +109,9 @@ class FabricStack:
         self.pad_shapes = [s for f in fingers.fingers for s in f.shapes]
         self.pad_finger = {id(s): k for k, f in enumerate(fingers.fingers) for s in f.shapes}
         self.pinch_distance = 2.0 * fingers.pad_radius + 2.0 * p.thickness + 1e-3
-        top = min(_lowest(s) for s in self.pad_shapes) - p.clearance     # top surface of the stack
+        acc = fingers.access                                 # Chipmunk's own transform on the raw body pointers
+        self._to_world = acc.local_to_world
+        top = self._lowest_of(_ends(acc, self.pad_shapes)) - p.clearance     # top surface of the stack
         self.stack_top = top
         root = math.sqrt(p.friction_fabric)
         for s in self.pad_shapes:
@@ -127,9 +129,7 @@ class FabricStack:
         self.fabric_shapes = {id(s) for sheet in self.sheets for _, s in sheet}
         self.min_feature = fingers.pad_radius + 0.5 * p.thickness
         self.mass = p.sheets * p.sheet_mass
-        acc = fingers.access                                 # Chipmunk's own transform on the raw body pointers
-        self._to_world = acc.local_to_world
-        self._ends = [[(acc.handle(b), tuple(s.a), tuple(s.b), s.radius) for b, s in sheet] for sheet in self.sheets]
+        self._ends = [_ends(acc, [s for _, s in sheet]) for sheet in self.sheets]
 
     # ---- what the fingers read -----------------------------------------------------------------------------------
     def contacts(self, pads):
@@ -164,7 +164,7 @@ class FabricStack:
         return [i for i, ends in enumerate(self._ends) if self._lowest_of(ends) > level]
 
     def _lowest_of(self, ends):
-        """Lowest point of a sheet's segments in the world, m: ``_lowest`` of each, on the raw body pointers."""
+        """Lowest point of segments in the world, m, from their ``_ends``: the lower end less the radius."""
         to_world = self._to_world
         return min(min(to_world(h, a).y, to_world(h, b).y) - r for h, a, b, r in ends)
 
@@ -198,7 +198,6 @@ def add_sheet(pymunk, space, p: FabricParams, x0, y, group):
     return parts
 
 
-def _lowest(shape):
-    """Lowest point of a segment shape in the world, m."""
-    a, b = shape.body.local_to_world(shape.a), shape.body.local_to_world(shape.b)
-    return min(a[1], b[1]) - shape.radius
+def _ends(access, shapes):
+    """(body handle, local end a, local end b, radius) of each segment shape: what ``_lowest_of`` reads, once."""
+    return [(access.handle(s.body), tuple(s.a), tuple(s.b), s.radius) for s in shapes]
