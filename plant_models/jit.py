@@ -180,8 +180,24 @@ def numba_module():
                 _skip_blas_probe()
             except ImportError:
                 pass
+            for register in _EXTENSIONS:
+                register(numba)
             _NUMBA.append(numba)
         return _NUMBA[0]
+
+
+_EXTENSIONS = []
+
+
+def numba_extension(register):
+    """Decorator: ``register(numba)`` runs when numba is imported (at once if it is), to teach numba a module's own
+    functions that its kernels call (``plant_models.chipmunk``: loads and stores at an address). The module imports
+    no numba itself."""
+    with _NUMBA_LOCK:
+        _EXTENSIONS.append(register)
+        if _NUMBA:
+            register(_NUMBA[0])
+    return register
 
 
 _LIBRARIES = {}

@@ -22,6 +22,7 @@ import ctypes
 import hashlib
 import json
 import os
+import struct
 import sys
 import threading
 
@@ -48,14 +49,18 @@ def signature(args):
     return tuple(_code(a) for a in args)
 
 
+SCALAR_TYPES = {"f": (float, np.float64), "i": (int, np.int64), "b": (bool, np.bool_)}
+"""The Python types of each scalar code (exactly these: a bool is not taken for an int)."""
+
+
+_SCALAR_CODES = {t: code for code, types in SCALAR_TYPES.items() for t in types}
+
+
 def _code(a):
     t = type(a)
-    if t is float or t is np.float64:
-        return "f"
-    if t is bool or t is np.bool_:
-        return "b"
-    if t is int or t is np.int64:
-        return "i"
+    code = _SCALAR_CODES.get(t)
+    if code is not None:
+        return code
     if t is np.ndarray:
         flags = a.flags
         dtype = ARRAY_DTYPES.get(a.dtype)
@@ -79,13 +84,20 @@ class Entry:
         self._ndims = [int(codes[k].split(":")[1]) for k in self._arrays]
         self._floats = [k for k, c in enumerate(codes) if c == "f"]
         self._ints = [k for k, c in enumerate(codes) if c in ("i", "b")]
+        self._bools = [slot for slot, k in enumerate(self._ints) if codes[k] == "b"]
+        self._scalar_types = [(k, SCALAR_TYPES[c]) for k, c in enumerate(codes) if c in SCALAR_TYPES]
+        self._pack_floats = struct.Struct(f"{len(self._floats)}d").pack_into
+        self._pack_ints = struct.Struct(f"{len(self._ints)}q").pack_into
+        n_float_ret = sum(r == "f" for r in returns)
+        self._n_returns = (n_float_ret, len(returns) - n_float_ret)
+        self._unpack_floats = struct.Struct(f"{n_float_ret}d").unpack_from
+        self._unpack_ints = struct.Struct(f"{len(returns) - n_float_ret}q").unpack_from
         self._local = threading.local()
 
     def _buffers(self):
         b = self._local.__dict__.get("b")
         if b is None:
-            n_float_ret = sum(r == "f" for r in self.returns)
-            b = _Buffers(self._ndims, len(self._floats), len(self._ints), n_float_ret, len(self.returns) - n_float_ret)
+            b = _Buffers(self._ndims, len(self._floats), len(self._ints), *self._n_returns)
             self._local.b = b
         return b
 
@@ -104,12 +116,16 @@ class Entry:
                 d = b.dim_at[slot]
                 for j, n in enumerate(a.shape):
                     b.D[d + j] = n
-        for slot, k in enumerate(self._floats):
-            self._check(args[k], k)
-            b.SF[slot] = args[k]
-        for slot, k in enumerate(self._ints):
-            self._check(args[k], k)
-            b.SI[slot] = args[k]
+        for k, allowed in self._scalar_types:          # what _code checks, for scalars
+            if type(args[k]) not in allowed:
+                raise Mismatch(k)
+        if self._floats:
+            self._pack_floats(b.SF, 0, *[args[k] for k in self._floats])
+        if self._ints:
+            ints = [args[k] for k in self._ints]
+            for slot in self._bools:
+                ints[slot] = 1 if ints[slot] else 0
+            self._pack_ints(b.SI, 0, *ints)
         self._fn(b.P_addr, b.D_addr, b.SF_addr, b.SI_addr, b.RF_addr, b.RI_addr)
         return self._results(b)
 
@@ -123,15 +139,8 @@ class Entry:
             raise Mismatch(k)
 
     def _results(self, b):
-        out = []
-        f = i = 0
-        for r in self.returns:
-            if r == "f":
-                out.append(b.RF[f])
-                f += 1
-            else:
-                out.append(bool(b.RI[i]) if r == "b" else b.RI[i])
-                i += 1
+        floats, ints = iter(self._unpack_floats(b.RF)), iter(self._unpack_ints(b.RI))
+        out = [next(floats) if r == "f" else (bool(next(ints)) if r == "b" else next(ints)) for r in self.returns]
         if self.as_tuple:
             return tuple(out)
         return out[0] if out else None

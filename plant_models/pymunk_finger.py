@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from plant_models import jit
 from plant_models.errors import ModelConfigError, PlantNumericalError
 from plant_models.payload import FINGER_CATEGORY, TABLE_CATEGORY
 from plant_models.ribbon import RIBBON_PNEUMATIC, RibbonParams, open_deflection
@@ -268,14 +269,27 @@ class ChainGeometry:
 # ---- the pymunk fingers --------------------------------------------------------------------------------------------
 
 def _chipmunk_lib():
-    """pymunk's binding of Chipmunk's C functions (a private module of pymunk 6.6-7.x), or None without it."""
+    """pymunk's binding of Chipmunk's C functions (a private module of pymunk 6.6-7.x) as (ffi, lib), or None."""
     try:
-        from pymunk._chipmunk_cffi import lib
+        from pymunk._chipmunk_cffi import ffi, lib
         for name in ("cpBodyGetPosition", "cpBodyGetRotation", "cpBodySetForce", "cpSpaceStep"):
             getattr(lib, name)
     except (ImportError, AttributeError):
         return None
-    return lib
+    return ffi, lib
+
+
+_COMPILED_LOOP = []
+
+
+def _compiled_loop(ffi, lib):
+    """Whether the sub-step loop may run compiled (``plant_models.chipmunk``): a compiled kernel route and this
+    Chipmunk's body layout as the kernel reads it (checked once per process)."""
+    if not _COMPILED_LOOP:
+        import pymunk
+        from plant_models import chipmunk
+        _COMPILED_LOOP.append(jit.KERNEL == "compiled" and chipmunk.layout_holds(lib, ffi, pymunk))
+    return _COMPILED_LOOP[0]
 
 
 class _Access:
@@ -286,12 +300,18 @@ class _Access:
     returns an object with ``.x``/``.y`` (vectors) or a float. ``space_step`` = (function, argument): ``function(
     argument, dt)`` advances the space without pymunk's Python bookkeeping (bodies added or removed during a step,
     post-step callbacks: this model has none); a step then starts with one ``space.step`` that does it.
+    ``compiled``: the units' loop runs as one ``chipmunk.substeps`` call, on ``address(handle)`` (a body's address,
+    an int) and ``step_addresses`` (cpSpaceStep's and the space's).
     """
 
     def __init__(self, space):
-        lib = _chipmunk_lib()
-        self.fast = lib is not None
+        found = _chipmunk_lib()
+        self.fast = found is not None
+        self.compiled = self.fast and _compiled_loop(*found) and math.isinf(space.sleep_time_threshold)
         if self.fast:
+            ffi, lib = found
+            self.address = lambda handle: int(ffi.cast("uintptr_t", handle))
+            self.step_addresses = (self.address(ffi.addressof(lib, "cpSpaceStep")), self.address(space._space))
             self.handle = lambda body: body._body
             self.position, self.rotation = lib.cpBodyGetPosition, lib.cpBodyGetRotation
             self.velocity, self.angular_velocity = lib.cpBodyGetVelocity, lib.cpBodyGetAngularVelocity
@@ -481,6 +501,7 @@ class PymunkFingers:
         self._work = 0.0
         self._stamp = 0                 # counts changes of the bodies' state; the per-step caches below key on it
         self._cache = {}
+        self._kernel_args = None         # the compiled sub-step loop's arrays (made on its first call)
         self._energy0 = self.energy()
         self._slip_ref = None
 
@@ -663,16 +684,37 @@ class PymunkFingers:
         # step checks every segment's fastest point.
         limit = self._min_radius / dt
         self._descend_step()
+        pulled, pull_force = self._pull_step()
+        self._changed()
+        if force_fn is None and self.access.compiled:
+            work = self._substeps_compiled(n, dt, limit, units, close_s_rate * dt, pulled, pull_force)
+        else:
+            work = self._substeps_python(n, dt, limit, force_fn, units, close_s_rate * dt, pulled, pull_force)
+        self.time += h
+        self._work += work * dt
+        if pulled:
+            self._work += pull_force * len(pulled) * abs(self._pull_height()[1]) * h
+        if self.time < self._next_check - 1e-12:
+            return
+        self._next_check = self.time + self.chain.check_interval
+        ke = 0.0
+        for f in self.fingers:
+            ke_f, v = f.motion()
+            ke += ke_f
+            if not v < limit:
+                self._tunnel(v, dt)
+        self._check_energy(ke + self._payload_ke())
+
+    def _substeps_python(self, n, dt, limit, force_fn, units, dsc, pulled, pull_force):
+        """The sub-step loop in Python: force_fn(w, w_dot), or the units' law if None; returns the summed |F w_dot|
+        (N m/s). ``chipmunk.substeps`` is the same loop compiled."""
         (bx, by), (bvx, bvy) = self.base.position, self.base.velocity
         kc, sc, wc, kr, sr, wr, motor = units
-        dsc = close_s_rate * dt
         acc = self.access
         get_p, get_q, get_v, get_om = acc.position, acc.rotation, acc.velocity, acc.angular_velocity
         set_f, set_t = acc.set_force, acc.set_torque
         raw_step, raw_space = acc.space_step
         hot = [(f.mid_handle,) + f.hot for f in self.fingers]
-        pulled, pull_force = self._pull_step()
-        self._changed()
         work = 0.0
         for k in range(n):
             for ph in pulled:                               # the pull test's share on each pulled body, downward
@@ -699,20 +741,43 @@ class PymunkFingers:
             else:
                 raw_step(raw_space, dt)
             bx, by = bx + bvx * dt, by + bvy * dt           # a kinematic body moves by v dt per step
-        self.time += h
-        self._work += work * dt
-        if pulled:
-            self._work += pull_force * len(pulled) * abs(self._pull_height()[1]) * h
-        if self.time < self._next_check - 1e-12:
-            return
-        self._next_check = self.time + self.chain.check_interval
-        ke = 0.0
-        for f in self.fingers:
-            ke_f, v = f.motion()
-            ke += ke_f
-            if not v < limit:
-                self._tunnel(v, dt)
-        self._check_energy(ke + self._payload_ke())
+        return work
+
+    def _substeps_compiled(self, n, dt, limit, units, dsc, pulled, pull_force):
+        """The units' sub-step loop as one call of ``chipmunk.substeps``. Where pymunk has bookkeeping to do (a body
+        added since the last step: it checks masses; objects added or removed in a callback), its ``Space.step``
+        takes the first sub-step."""
+        from plant_models.chipmunk import substeps
+
+        k = self._kernel_args
+        if k is None:
+            acc = self.access
+            k = self._kernel_args = {
+                "bodies": np.array([acc.address(f.mid_handle) for f in self.fingers], dtype=np.int64),
+                "hot": np.array([f.hot for f in self.fingers], dtype=float),
+                "pulled": np.array([] if self.pull is None else [acc.address(h) for h in self.pull.bodies],
+                                   dtype=np.int64),
+                "none": np.zeros(0, dtype=np.int64), "base": np.zeros(4), "units": np.zeros(7),
+                "base_body": acc.address(acc.handle(self.base)), "middles": np.zeros((len(self.fingers), 2))}
+        base = k["base"]
+        (base[0], base[1]), (base[2], base[3]) = self.base.position, self.base.velocity
+        k["units"][:] = units
+        args = (dt, k["bodies"], k["hot"], k["pulled"] if pulled else k["none"], pull_force, base, k["units"], dsc,
+                limit)
+        tail = self.access.step_addresses + (k["base_body"], k["middles"])
+        sp, work, k_first, tunnel = self.space, 0.0, 0, -1
+        if sp._bodies_to_check or sp._add_later or sp._remove_later or sp._post_step_callbacks:
+            work, tunnel, speed = substeps(0, 1, *args, work, False, *tail)
+            if tunnel < 0:
+                sp.step(dt)
+            k_first = 1
+        if tunnel < 0:
+            work, tunnel, speed = substeps(k_first, n, *args, work, True, *tail)
+        if tunnel >= 0:
+            self.time += tunnel * dt
+            self._tunnel(speed, dt)
+        self._cache["ws"] = (self._stamp, [tuple(m) for m in k["middles"].tolist()])
+        return work
 
     def _descend_step(self):
         """The base's descent (``descend``): moving down during it, stopped at its end."""
