@@ -46,32 +46,91 @@ def warm_up():
     fig.savefig(io.BytesIO(), format="png", dpi=110, pil_kwargs={"compress_level": 3})
 
 
+DPI = 110
+
+
 def plot_run(path, result):
     """Write the run's plot to ``path`` (PNG)."""
-    fig = figure(result)
-    fig.savefig(path, dpi=110, pil_kwargs={"compress_level": 3})    # zlib 3: a third of level 6's time, ~10 % larger
+    save(figure(result), path)
+
+
+def save(fig, path):
+    fig.savefig(path, dpi=DPI, pil_kwargs={"compress_level": 3})    # zlib 3: a third of level 6's time, ~10 % larger
 
 
 def figure(result):
     """The run's figure (matplotlib, Agg): its panels, events and title."""
+    t, col = _plotted(result)
+    return RunFigure(col, (float(t[0]), float(t[-1]))).fill(result)
+
+
+def _plotted(result):
+    """(time in s, {signal: array}) of what a plot of ``result`` shows."""
     t, columns = result.plot if getattr(result, "plot", None) else (result.time, result.columns)
-    col = {k: v for k, (_, v) in columns.items()}
-    summary = result.summary
-    names = panels(col)
-    height = 1.2 + 2.1 * len(names)
-    fig = Figure(figsize=(10, height))
-    FigureCanvasAgg(fig)
-    axes = fig.subplots(len(names), 1, sharex=True, squeeze=False)
-    axes = axes[:, 0]
-    for ax, name in zip(axes, names):
-        DRAW[name](ax, t, col, summary)
-    _mark_events(axes, summary)
-    axes[-1].set_xlabel("time [s]")
-    fig.suptitle(f"{summary['scene']['name']}: {headline(summary)}", fontsize=10)
-    # fixed margins (inches): the legends outside on the right, the title on top. tight_layout measured every tick
-    # label to arrive at about these, and took a third of the plot's time
-    fig.subplots_adjust(left=0.075, right=0.75, bottom=0.55 / height, top=1 - 0.45 / height, hspace=0.12)
-    return fig
+    return t, {k: v for k, (_, v) in columns.items()}
+
+
+class RunFigure:
+    """A run's figure in two parts. ``RunFigure(signals, span)`` lays out what the scene records: the panels,
+    the traces (empty), their labels and legends, the time axis; ``fill(result)`` then puts in the data, the
+    model's snap pressure, the events and the title, and returns the figure. The plot worker builds and draws the
+    first part while the run still goes (``draw_ahead``): the ticks, the text layout and the renderer are then made,
+    and the final draw reuses them."""
+
+    def __init__(self, signals, span):
+        """``signals``: the names the run records; ``span``: its (start, end) time, s."""
+        self.signals = frozenset(signals)
+        self.panels = panels(self.signals)
+        self.height = 1.2 + 2.1 * len(self.panels)
+        self.fig = Figure(figsize=(10, self.height), dpi=DPI)
+        FigureCanvasAgg(self.fig)
+        self.axes = self.fig.subplots(len(self.panels), 1, sharex=True, squeeze=False)[:, 0]
+        self.traces = []                         # (line, signal, SI to the plotted unit)
+        self._span = tuple(span)
+        for ax, name in zip(self.axes, self.panels):
+            LAYOUT[name](self, ax)
+        self.axes[-1].set_xlabel("time [s]")
+        # fixed margins (inches): the legends outside on the right, the title on top. tight_layout measured every
+        # tick label to arrive at about these, and took a third of the plot's time
+        self.fig.subplots_adjust(left=0.075, right=0.75, bottom=0.55 / self.height, top=1 - 0.45 / self.height,
+                                 hspace=0.12)
+
+    def trace(self, ax, signal, *style, unit=None, steps=False, **kwargs):
+        """An empty line of ``signal`` on ``ax``, shown in ``unit`` (a function of the SI array: ``_kPa``, ``_mm``);
+        ``steps``: drawn as a step after each sample."""
+        if steps:
+            kwargs["drawstyle"] = "steps-post"
+        line, = ax.plot(self._span, (0.0, 0.0), *style, **kwargs)
+        self.traces.append((line, signal, unit))
+        return line
+
+    def draw_ahead(self, stop=None):
+        """Draw the empty panels into memory, so that the final draw finds their ticks and text laid out; a panel at
+        a time, and none more once ``stop()`` is true (the data have come: drawing ahead would only delay them)."""
+        renderer = self.fig.canvas.get_renderer()
+        for ax in self.axes:
+            if stop is not None and stop():
+                return
+            ax.draw(renderer)
+
+    def fill(self, result):
+        """The figure of ``result`` (its signals must be the layout's)."""
+        t, col = _plotted(result)
+        if frozenset(col) != self.signals:
+            raise ValueError(f"the run recorded {sorted(col)}, the layout was made for {sorted(self.signals)}")
+        summary = result.summary
+        for line, signal, unit in self.traces:
+            line.set_data(t, col[signal] if unit is None else unit(col[signal]))
+        if "pressure" in self.panels and "snap_pressure_kPa" in summary["model"]:
+            ax = self.axes[self.panels.index("pressure")]
+            ax.axhline(summary["model"]["snap_pressure_kPa"], color="gray", ls=":", label="static snap pressure")
+            ax.legend(**LEGEND)
+        _mark_events(self.axes, summary)
+        for ax in self.axes:
+            ax.relim()
+            ax.autoscale_view()
+        self.fig.suptitle(f"{summary['scene']['name']}: {headline(summary)}", fontsize=10)
+        return self.fig
 
 
 def headline(summary):
@@ -90,49 +149,54 @@ def headline(summary):
     return text
 
 
-def _draw_pressure(ax, t, col, summary):
+def _kPa(pa):
+    return pa / 1e3
+
+
+def _mm(m):
+    return m * 1e3
+
+
+def _pressure(rf, ax):
     for name, label in (("chamber_pressure", "closing chamber"), ("release_chamber_pressure", "release chamber")):
-        if name in col:
-            ax.plot(t, col[name] / 1e3, label=label)
-    if "snap_pressure_kPa" in summary["model"]:
-        ax.axhline(summary["model"]["snap_pressure_kPa"], color="gray", ls=":", label="static snap pressure")
+        if name in rf.signals:
+            rf.trace(ax, name, unit=_kPa, label=label)
     ax.set_ylabel("gauge pressure [kPa]")
     ax.legend(**LEGEND)
 
 
-def _draw_valves(ax, t, col, summary):
+def _valves(rf, ax):
     for name, style in VALVES:
-        if f"{name}_valve_opening" not in col:
+        if f"{name}_valve_opening" not in rf.signals:
             continue
-        line, = ax.plot(t, col[f"{name}_valve_opening"], style, label=f"{name} opening")
-        if f"{name}_valve_cmd" in col:
-            ax.step(t, col[f"{name}_valve_cmd"], style, where="post", color=line.get_color(), alpha=0.35,
-                    label=f"{name} command")
+        line = rf.trace(ax, f"{name}_valve_opening", style, label=f"{name} opening")
+        if f"{name}_valve_cmd" in rf.signals:
+            rf.trace(ax, f"{name}_valve_cmd", style, steps=True, color=line.get_color(), alpha=0.35,
+                     label=f"{name} command")
     ax.set_ylabel("valve [0..1]")
     ax.legend(**LEGEND)
 
 
-def _draw_push(ax, t, col, summary):
-    ax.plot(t, col["push_force"], color="tab:brown", label="motor push")
+def _push(rf, ax):
+    rf.trace(ax, "push_force", color="tab:brown", label="motor push")
     ax.set_ylabel("push [N]")
     ax.legend(**LEGEND)
 
 
-def _draw_gap(ax, t, col, summary):
-    ax.plot(t, col["finger_gap"] * 1e3, color="k", label="finger gap")
+def _gap(rf, ax):
+    rf.trace(ax, "finger_gap", color="k", unit=_mm, label="finger gap")
     ax.set_ylabel("finger gap [mm]")
 
 
-def _draw_payload(ax, t, col, summary):
-    ax.plot(t, col["payload_height"] * 1e3, label="payload height")
-    if "payload_slip" in col:
-        ax.plot(t, col["payload_slip"] * 1e3, label="slip from the lift's start")
+def _payload(rf, ax):
+    rf.trace(ax, "payload_height", unit=_mm, label="payload height")
+    if "payload_slip" in rf.signals:
+        rf.trace(ax, "payload_slip", unit=_mm, label="slip from the lift's start")
     ax.set_ylabel("payload [mm]")
     ax.legend(**LEGEND)
 
 
-DRAW = {"pressure": _draw_pressure, "valves": _draw_valves, "push": _draw_push, "gap": _draw_gap,
-        "payload": _draw_payload}
+LAYOUT = {"pressure": _pressure, "valves": _valves, "push": _push, "gap": _gap, "payload": _payload}
 
 
 def _mark_events(axes, summary):

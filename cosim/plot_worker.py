@@ -1,8 +1,10 @@
 """plot.png drawn beside the simulation: a forked child imports matplotlib while the parent loads and runs the plant.
 
 matplotlib's import is a large share of a short run's wall time, and it does not depend on the run: on a machine
-with a second core the child pays it while the parent simulates. The parent hands over what the plot reads (a
-:class:`PlotJob`) through a pipe once the run is done and waits for the child to have written the file. Where
+with a second core the child pays it while the parent simulates. Once the run's columns are known (``prepare``), the
+child lays out the figure and draws it empty (``cosim.plot.RunFigure``), so that ticks and text are laid out before
+the data come. The parent hands over what the plot reads (a :class:`PlotJob`) through a pipe once the run is done
+and waits for the child to have written the file. Where
 ``os.fork`` is missing, or the child fails, the plot is drawn in the parent as before: the same function either way.
 A fork copies the calling thread only: a lock another thread held (malloc's, an import lock) stays locked in the
 child forever, or its heap is left half-updated. So the worker forks only while the process has one thread; in a
@@ -14,6 +16,14 @@ import pickle
 import signal
 import threading
 from dataclasses import dataclass
+
+
+@dataclass
+class Layout:
+    """What the run records (column names) and its time span (s): what ``cosim.plot.RunFigure`` lays out."""
+
+    signals: tuple
+    span: tuple
 
 
 @dataclass
@@ -38,23 +48,25 @@ class PlotWorker:
         self.pid = None
         if not hasattr(os, "fork") or threading.active_count() > 1:
             return
-        read, self._write = os.pipe()
+        read, write = os.pipe()
         pid = os.fork()
         if pid == 0:                                 # the child: never returns
-            os.close(self._write)
+            os.close(write)
             os._exit(_child(read))
         os.close(read)
+        self._write = write
         self.pid = pid
+
+    def prepare(self, signals, span):
+        """The run records ``signals`` (column names) over ``span`` (start, end in s): the child lays out the plot."""
+        if self.pid is not None:
+            self._send(Layout(tuple(signals), tuple(span)))
 
     def draw(self, path, result):
         """plot.png of ``result`` at ``path``: by the child if it is there and succeeds, else here."""
         if self.pid is not None:
-            data = pickle.dumps((str(path), job(result)), protocol=pickle.HIGHEST_PROTOCOL)
-            try:
-                with os.fdopen(self._write, "wb") as pipe:
-                    pipe.write(data)
-            except OSError:
-                pass
+            self._send((str(path), job(result)))
+            self._close()
             status = self._wait()
             if status == 0 and os.path.isfile(path):
                 return
@@ -69,11 +81,24 @@ class PlotWorker:
                 os.kill(self.pid, signal.SIGKILL)
             except OSError:
                 pass
-            try:
-                os.close(self._write)
-            except OSError:
-                pass
+            self._close()
             self._wait()
+
+    def _send(self, message):
+        """One message to the child: its length (8 bytes) and its pickle."""
+        data = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
+        view = memoryview(len(data).to_bytes(8, "little") + data)
+        try:
+            while view:
+                view = view[os.write(self._write, view):]
+        except OSError:                              # the child is gone: draw() then draws here
+            pass
+
+    def _close(self):
+        try:
+            os.close(self._write)
+        except OSError:
+            pass
 
     def _wait(self):
         pid, self.pid = self.pid, None
@@ -105,20 +130,52 @@ def cancel_early():
 
 
 def _child(read):
-    """Import the plotting code and, while the run still goes, warm it up; then draw the job that arrives (exit 0),
-    or exit 1 on an empty pipe or a failure."""
+    """Import the plotting code and, while the run still goes, warm it up; lay the figure out and draw it empty when
+    the layout comes (unless the job is there already); then draw the job (exit 0). Exit 1 on a pipe closed before
+    a job, or a failure."""
     try:
         import select
 
-        from cosim.plot import plot_run, warm_up
-        if not select.select([read], [], [], 0)[0]:      # the run is still going: load the fonts meanwhile
+        from cosim.plot import RunFigure, plot_run, save, warm_up
+
+        def waiting():
+            return not select.select([read], [], [], 0)[0]
+        if waiting():                                    # the run is still going: load the fonts meanwhile
             warm_up()
-        with os.fdopen(read, "rb") as pipe:
-            data = pipe.read()
-        if not data:
+        laid_out = None
+        message = _receive(read)
+        if isinstance(message, Layout):
+            laid_out = RunFigure(message.signals, message.span)
+            laid_out.draw_ahead(stop=lambda: not waiting())
+            message = _receive(read)
+        if message is None:                              # closed before a job: cancelled
             return 1
-        path, plot_job = pickle.loads(data)
-        plot_run(path, plot_job)
+        path, plot_job = message
+        try:
+            fig = None if laid_out is None else laid_out.fill(plot_job)
+        except ValueError:                               # the run recorded other signals than announced
+            fig = None
+        if fig is None:
+            plot_run(path, plot_job)
+        else:
+            save(fig, path)
         return 0
     except BaseException:                # the parent draws it itself; the child must never unwind into its code
         return 1
+
+
+def _receive(fd):
+    """The next message of ``PlotWorker._send`` on ``fd``, or None if the pipe closes first (unbuffered: select on
+    ``fd`` then says truly whether more is waiting)."""
+    def exactly(n):
+        parts = []
+        while n:
+            part = os.read(fd, n)
+            if not part:
+                return None
+            parts.append(part)
+            n -= len(part)
+        return b"".join(parts)
+    head = exactly(8)
+    body = None if head is None else exactly(int.from_bytes(head, "little"))
+    return None if body is None else pickle.loads(body)

@@ -88,12 +88,14 @@ class StreamingRecorder:
 
     ``path``: the CSV to write (None: write nothing). :attr:`header` maps record names to CSV column names (set by
     whoever knows the units, before the run; by default the record names); columns are written in record order.
-    ``label`` names the output in messages (``--out DIR``).
+    ``label`` names the output in messages (``--out DIR``). ``on_columns(names)``: told the run's column names once
+    they are known, before the first row (``hcm run``'s plot worker lays out its figure then).
     """
 
-    def __init__(self, path=None, keep=(), label=None):
+    def __init__(self, path=None, keep=(), label=None, on_columns=None):
         self.path, self.keep_names = (None if path is None else Path(path)), tuple(keep)
         self.label = label or str(path)
+        self.on_columns = on_columns
         self.header = None
         self.plot = None            # (time array, {name: array}) after close: what a plot of the run needs
         self.expected = None

@@ -159,6 +159,8 @@ def _simulate(scene, numerics, progress, label, can_log=None, recorder=None, the
     layout = _layout(diagram, record)
     if recorder is not None:
         recorder.header = {name: column_name(col, unit) for name, col, unit in layout}
+        if getattr(recorder, "on_columns", None) is not None:
+            recorder.on_columns([col for _, col, _ in layout])
     settings = MasterSettings(step=scene.macro_step, stop_time=scene.duration, record=record,
                               gauss_seidel_order=tuple(order) if order else None)
     can_summary = None

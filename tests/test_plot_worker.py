@@ -21,6 +21,13 @@ SCRIPT = textwrap.dedent("""
     t = np.linspace(0.0, 0.1, 11)
     result = PlotJob(t, {"finger_gap": ("m", 0.03 - 0.2 * t)},
                      {"scene": {"name": "probe"}, "snap": {"t_start_s": None}, "model": {}})
+    if sys.argv[2] == "announced":               # what hcm run tells the worker once the run's columns are known
+        worker.prepare(["finger_gap"], (0.0, 0.1))
+    elif sys.argv[2] == "misannounced":           # a layout the run then does not record: drawn afresh
+        worker.prepare(["chamber_pressure", "finger_gap"], (0.0, 0.1))
+    if sys.argv[2] != "single":
+        import time
+        time.sleep(2.0)                          # the child lays the figure out and draws it ahead meanwhile
     worker.draw(sys.argv[1], result)
     print(forked, "cosim.plot" in sys.modules)
 """)
@@ -36,6 +43,14 @@ def _draw(tmp_path, mode):
 
 def test_a_single_threaded_process_forks_and_the_child_draws(tmp_path):
     assert _draw(tmp_path, "single") == ["True", "False"]       # forked; the parent never imported the plot code
+
+
+def test_a_figure_laid_out_and_drawn_ahead_is_the_figure_drawn_at_once(tmp_path):
+    once = _draw(tmp_path, "single")
+    png = (tmp_path / "plot.png").read_bytes()
+    for mode in ("announced", "misannounced"):
+        assert _draw(tmp_path, mode) == once == ["True", "False"]
+        assert (tmp_path / "plot.png").read_bytes() == png, mode
 
 
 def test_a_threaded_process_does_not_fork_and_draws_itself(tmp_path):

@@ -128,3 +128,19 @@ def test_the_capacity_search_says_what_it_found(limit, expect):
     assert best.summary["payload"]["held"] == bool(held)
     if held:
         assert best.summary["payload"]["mass_g"] == max(held)
+
+
+def test_a_figure_laid_out_and_drawn_ahead_then_filled_has_the_same_pixels(tmp_path):
+    """What the plot worker does while a run goes (cosim.plot.RunFigure) changes nothing in plot.png."""
+    from matplotlib.image import imread
+    from cosim.plot import RunFigure, save
+
+    result = run_scene(short("pneumatic_snap", duration=0.3), progress=False)
+    plot_run(tmp_path / "at_once.png", result)
+    laid_out = RunFigure(result.columns, (0.0, 0.3))
+    laid_out.draw_ahead()
+    save(laid_out.fill(result), tmp_path / "ahead.png")
+    at_once, ahead = imread(tmp_path / "at_once.png"), imread(tmp_path / "ahead.png")
+    assert at_once.shape == ahead.shape and (at_once == ahead).all()
+    with pytest.raises(ValueError, match="recorded"):
+        RunFigure(["finger_gap"], (0.0, 0.3)).fill(result)

@@ -41,7 +41,9 @@ def main(args):
         scene = load_scene(args.scene)
         target = claim(args.out, VERB, "--out", inputs=[scene.path])
         with target.writing() as folder:
-            recorder = StreamingRecorder(folder / "timeseries.csv", keep=KEEP, label=f"--out {args.out}")
+            announce = None if plotter is None else lambda names: plotter.prepare(names, (0.0, scene.duration))
+            recorder = StreamingRecorder(folder / "timeseries.csv", keep=KEEP, label=f"--out {args.out}",
+                                         on_columns=announce)
             simulate_from = time.perf_counter()
             result = run_scene(scene, progress=False if args.no_progress else None, recorder=recorder)
             output_from = time.perf_counter()
