@@ -67,7 +67,13 @@ class ChainParams:
 # ---- the discrete chain in angle coordinates -----------------------------------------------------------------------
 
 class ChainGeometry:
-    """Stiffness, rest angles and end constraint of one discrete ribbon in angle coordinates (SI)."""
+    """Stiffness, rest angles and end constraint of one discrete ribbon in angle coordinates (SI).
+
+    ``compiled_statics``: whether ``equilibrium`` runs its compiled Newton (``plant_models.chain_statics``) where
+    the kernels are compiled; False runs the numpy form below, the reference.
+    """
+
+    compiled_statics = True
 
     def __init__(self, ribbon: RibbonParams, chain: ChainParams):
         chain.validate()
@@ -156,6 +162,18 @@ class ChainGeometry:
         F = float(force)
         held = w_target is not None
         n = N + 2 + (1 if held else 0)
+        if jit.KERNEL == "compiled" and self.compiled_statics:
+            from plant_models.chain_statics import newton
+            work = self.__dict__.setdefault("_newton_work", {})
+            if n not in work:                                 # the kernel's work arrays, kept (one entry lookup)
+                work[n] = (np.empty((n, n)), np.empty(n), np.empty(n, dtype=np.int64))
+            A, r, piv = work[n]
+            done, F = newton(th, lam, F, held, 0.0 if w_target is None else float(w_target), self.K, self.b_phi,
+                             self.mid_mask, float(a), float(self.c), float(tol), int(max_iter), A, r, piv)
+            if done < 0:
+                raise PlantNumericalError(f"chain equilibrium did not converge (N = {N}, w_target = {w_target}, "
+                                          f"force = {F})")
+            return th, F, lam
         for _ in range(max_iter):
             cos, sin = np.cos(th), np.sin(th)
             G = a * np.vstack([-sin, cos])

@@ -27,7 +27,7 @@ SCRIPT = textwrap.dedent("""
         worker.prepare(["chamber_pressure", "finger_gap"], (0.0, 0.1))
     if sys.argv[2] != "single":
         import time
-        time.sleep(2.0)                          # the child lays the figure out and draws it ahead meanwhile
+        time.sleep(1.0)                          # the child lays the figure out and draws it ahead meanwhile
     worker.draw(sys.argv[1], result)
     print(forked, "cosim.plot" in sys.modules)
 """)
