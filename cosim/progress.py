@@ -6,6 +6,8 @@
 * A long run says what it will cost: at its first step, when the time series will be large, the number of points
   and the size of ``timeseries.csv``; after :data:`CALIBRATION_S` of wall time, when the pass will take longer than
   :data:`LONG_RUN_S`, the time it will take, extrapolated from the rate so far.
+* The rate is measured from the end of the first step, not from the start: a first run of new code compiles the
+  plant's kernels in that step (about a minute), which says nothing of the rate after it.
 """
 
 import shutil
@@ -38,20 +40,23 @@ class Progress(Portless):
         self.interval = BAR_INTERVAL_S if mode == "bar" else LINE_INTERVAL_S
         self.width = max(10, shutil.get_terminal_size().columns - len(label) - 40)
         self.start = self._last = time.perf_counter()
+        self._since = None                   # (wall s, simulated s) at the end of the first step: the rate's origin
         self._drawn = False
         self._announced = self._estimated = False
 
     def do_step(self, t, h):
         now = time.perf_counter()
+        if self._since is None:
+            self._since = (now, t + h)
         if not self._announced:
             self._announced = True
             self._announce_size()
-        if not self._estimated and now - self.start >= CALIBRATION_S and t + h > 0.0:
+        if not self._estimated and now - self._since[0] >= CALIBRATION_S and t + h > self._since[1]:
             self._estimated = True
-            self._estimate(t + h, now - self.start)
+            self._estimate(t + h, now)
         if now - self._last >= self.interval or (self.mode == "bar" and t + h >= self.duration):
             self._last = now
-            self._draw(t + h, now - self.start)
+            self._draw(t + h, now)
 
     def _announce_size(self):
         rec = self.recorder
@@ -61,24 +66,33 @@ class Progress(Portless):
             self._say(f"{self.label}: {self.duration:g} s simulated, {points:,} points; "
                       f"timeseries.csv about {_bytes(size)}")
 
-    def _estimate(self, t, elapsed):
-        total = elapsed * self.duration / t
+    def _rate(self, t, now):
+        """Simulated s per wall s since the first step, or None before there is any."""
+        wall0, t0 = self._since
+        return (t - t0) / (now - wall0) if t > t0 and now > wall0 else None
+
+    def _estimate(self, t, now):
+        rate = self._rate(t, now)
+        total = now - self.start + (self.duration - t) / rate
         if total > LONG_RUN_S:
-            rate = t / elapsed
             self._say(f"{self.label}: about {_duration(total)} for {self.duration:g} s simulated "
                       f"({rate:.3g} x real time so far){'; ' + self.then if self.then else ''}")
 
-    def _draw(self, t, elapsed):
+    def _draw(self, t, now):
+        elapsed = now - self.start
         frac = min(t / self.duration, 1.0)
-        eta = elapsed * (1.0 - frac) / frac if frac > 0 else 0.0
+        rate = self._rate(t, now)
+        eta = None if rate is None else max(self.duration - t, 0.0) / rate      # None: no rate yet, no guess
         if self.mode == "bar":
             filled = round(frac * self.width)
             self.stream.write(f"\r{self.label} |{'#' * filled}{'.' * (self.width - filled)}| "
-                              f"{t:.3f}/{self.duration:.3f} sim s, {elapsed:.1f} s, eta {eta:.1f} s")
+                              f"{t:.3f}/{self.duration:.3f} sim s, {elapsed:.1f} s"
+                              + ("" if eta is None else f", eta {eta:.1f} s"))
             self._drawn = True
         else:
             self.stream.write(f"{self.label}: {t:.3f}/{self.duration:g} sim s ({100 * frac:.1f} %), "
-                              f"{_duration(elapsed)} elapsed, about {_duration(eta)} left\n")
+                              f"{_duration(elapsed)} elapsed" + ("" if eta is None else
+                                                                 f", about {_duration(eta)} left") + "\n")
         self.stream.flush()
 
     def _say(self, text):

@@ -133,15 +133,16 @@ class BigRecorder:
         return 2.4e9
 
 
-def drive(mode, duration, rate, wall, monkeypatch, recorder=None, then=""):
-    """Step a Progress for ``wall`` s of wall time at ``rate`` simulated s per wall s; return what it printed."""
+def drive(mode, duration, rate, wall, monkeypatch, recorder=None, then="", first_step_s=None):
+    """Step a Progress for ``wall`` s of wall time at ``rate`` simulated s per wall s; return what it printed.
+    ``first_step_s``: the first step's wall time instead (the kernels compiling)."""
     clock = Clock()
     monkeypatch.setattr(progress_mod.time, "perf_counter", clock)
     stream = io.StringIO()
     bar = progress_mod.Progress(duration, "run", mode, stream=stream, recorder=recorder, then=then)
     dt = 0.05
     for k in range(int(wall / dt)):
-        clock.now += dt
+        clock.now += first_step_s if k == 0 and first_step_s else dt
         bar.do_step(k * dt * rate, dt * rate)
     bar.close()
     return stream.getvalue()
@@ -156,6 +157,16 @@ def test_off_a_terminal_a_line_every_few_seconds_and_the_cost_up_front(monkeypat
     assert len(progress) == int(21.0 / progress_mod.LINE_INTERVAL_S)       # every LINE_INTERVAL_S, no more
     assert progress[0].startswith("run: 10.100/3600 sim s (0.3 %), 5 s elapsed, about 29.9 min left")
     assert "\r" not in text
+
+
+def test_the_kernels_compiling_in_the_first_step_do_not_enter_the_rate(monkeypatch):
+    # a first run of new code: 40 s compiling in the first step, then 2x real time; was "about 8.2 h" (the rate
+    # taken from the start)
+    text = drive("lines", 3600.0, 2.0, 21.0, monkeypatch, first_step_s=40.0)
+    lines = text.splitlines()
+    assert lines[0] == "run: 0.100/3600 sim s (0.0 %), 40 s elapsed"             # compiled: no rate, no guess
+    assert lines[1] == "run: about 30.7 min for 3600 s simulated (2 x real time so far)"    # 40 s + 1800 s
+    assert lines[2].endswith(", about 29.9 min left")
 
 
 def test_a_short_run_off_a_terminal_prints_nothing(monkeypatch):
