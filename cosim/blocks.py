@@ -251,6 +251,7 @@ class FmuBlock(Block):
                                 if v.causality == "output" and group.get(v.type, v.type) == kind]
                          for kind in ("Real", "Integer", "Boolean", "String")}
         self._out = {}
+        self._readers = None
         self._stale = False
         self._worst = 0      # worst FMI status returned so far (3 error, 4 fatal)
 
@@ -384,14 +385,33 @@ class FmuBlock(Block):
         self._stale = self._stale or bool(self.feedthrough)
 
     def _refresh(self):
-        """Read every output with one FMI call per type."""
-        for kind, method in (("Real", "getReal"), ("Integer", "getInteger"), ("Boolean", "getBoolean"),
-                             ("String", "getString")):
+        """Read every output with one FMI call per type: fmi2GetReal and its kin on arrays made once per instance
+        (fmpy's getReal builds both arrays at every call); strings through fmpy's getString."""
+        if self._readers is None:
+            self._readers = self._make_readers()
+        component = self._fmu.component
+        for function, names, vr, n, values in self._readers:
+            self._call(function, component, vr, n, values)
+            self._out.update(zip(names, values[:]))       # what fmpy's getReal/getInteger/getBoolean return
+        strings = self._by_type["String"]
+        if strings:
+            self._out.update(zip((v.name for v in strings), self._call("getString", [v.valueReference
+                                                                                     for v in strings])))
+        self._stale = False
+
+    def _make_readers(self):
+        from fmpy.fmi2 import fmi2Boolean, fmi2Integer, fmi2Real, fmi2ValueReference
+
+        readers = []
+        for kind, function, ctype in (("Real", "fmi2GetReal", fmi2Real), ("Integer", "fmi2GetInteger", fmi2Integer),
+                                      ("Boolean", "fmi2GetBoolean", fmi2Boolean)):
             variables = self._by_type[kind]
             if variables:
-                values = self._call(method, [v.valueReference for v in variables])
-                self._out.update(zip((v.name for v in variables), values))
-        self._stale = False
+                n = len(variables)
+                readers.append((function, [v.name for v in variables],
+                                (fmi2ValueReference * n)(*[v.valueReference for v in variables]), n,
+                                (ctype * n)()))
+        return readers
 
     def get_output(self, name):
         if self._stale:

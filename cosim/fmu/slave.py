@@ -54,6 +54,7 @@ class GripperPlant(Fmi2Slave):
         self.plant = None
         self.start_time = 0.0
         self.pending = {}
+        self._output_plans = {}          # (kind, value references) -> output names, or None (see _read_outputs)
         self._failure = None
         for name, (_path, kind, _unit, _description, value, _limits) in self.spec["parameters"].items():
             setattr(self, name, value)
@@ -164,6 +165,28 @@ class GripperPlant(Fmi2Slave):
                      Fmi2Status.error)
             return False
         return True
+
+    def get_real(self, vrs):
+        values = self._read_outputs(vrs, Real, float)
+        return super().get_real(vrs) if values is None else values
+
+    def get_boolean(self, vrs):
+        values = self._read_outputs(vrs, Boolean, bool)
+        return super().get_boolean(vrs) if values is None else values
+
+    def _read_outputs(self, vrs, kind, convert):
+        """The values of ``vrs`` when all are plant outputs of ``kind``: in one pass over the plant's outputs
+        (pythonfmu calls one getter per variable, a tenth of a co-simulation step's time); else None, and pythonfmu
+        answers (inputs, parameters, a wrong type)."""
+        if self.plant is None:
+            return None
+        key = (kind, tuple(vrs))
+        names = self._output_plans.get(key, False)
+        if names is False:
+            variables = [self.vars.get(vr) for vr in vrs]
+            fits = all(isinstance(v, kind) and v.causality == Fmi2Causality.output for v in variables)
+            names = self._output_plans[key] = [v.name for v in variables] if fits else None
+        return None if names is None else [convert(v) for v in self.plant.get_outputs(names)]
 
     def _get_fmu_state(self):
         return self.plant.get_state(), dict(self.pending)
