@@ -19,6 +19,7 @@ wakes sleeping bodies: the fingers' spaces never sleep (``sleep_time_threshold``
 """
 
 import ctypes
+import math
 
 from plant_models import jit
 from plant_models.jit import kernel
@@ -119,25 +120,26 @@ def middle(b, hot, i, bx, by, bvx, bvy):
 
 
 @kernel
-def substeps(k_begin, k_end, dt, bodies, hot, pulled, pull_force, base, units, dsc, limit, work, raw_step,
-             space_step, space, base_body, middles):
+def substeps(k_begin, k_end, dt, bodies, hot, pulled, pull_force, units, dsc, limit, work, raw_step, space_step,
+             space, base, middles):
     """Sub-steps ``k_begin .. k_end - 1`` of one coupling step of ``PymunkFingers.step_units``.
 
     Each sub-step pushes every pulled body down by ``pull_force`` (N) and every finger's middle body by the units'
     law (``PymunkFingers.step_units``), then steps the space by ``dt`` (s) when ``raw_step`` (else the caller steps
     it with pymunk's own ``Space.step``). ``bodies``/``pulled``: cpBody addresses (int64); ``hot``: per finger the
-    lever of the middle node on its body (m), the open-side normal and the base node (``_Finger.hot``); ``base``: the
-    kinematic base's (x, y, vx, vy) in m and m/s, whose position is advanced in place; ``units``: (k_c, s_c, w_c,
-    k_r, s_r, w_r, motor) as ``step_units`` takes them; ``dsc``: the closing unit's free-deflection change per
-    sub-step (m); ``limit``: the tunnelling speed (m/s); ``work``: the units' work so far (N m/s, summed |F w_dot|).
-    ``middles`` (fingers x 2) receives each finger's (w, w_dot) after the last sub-step, relative to the base body
-    at address ``base_body`` (what ``PymunkFingers.ws`` reads then).
+    lever of the middle node on its body (m), the open-side normal and the base node (``_Finger.hot``); ``units``:
+    (k_c, s_c, w_c, k_r, s_r, w_r, motor) as ``step_units`` takes them; ``dsc``: the closing unit's free-deflection
+    change per sub-step (m); ``limit``: the tunnelling speed (m/s); ``work``: the units' work so far (N m/s, summed
+    |F w_dot|); ``base``: the kinematic base body's address (it moves by v dt per sub-step, as Chipmunk moves it).
+    After the last sub-step ``middles`` (fingers x 4) receives each finger's (w, w_dot) relative to the base (what
+    ``PymunkFingers.ws`` reads) and the world position of its middle node (what ``PymunkFingers.gap`` reads).
 
-    Returns (work, k, speed): ``k`` = -1, or the sub-step at which a middle moved at ``speed`` >= ``limit`` (m/s;
-    nothing is pushed or stepped from there on, ``middles`` is not written).
+    Returns (work, k, speed, base x in m): ``k`` = -1, or the sub-step at which a middle moved at ``speed`` >=
+    ``limit`` (m/s; nothing is pushed or stepped from there on, ``middles`` is not written).
     """
     kc, sc, wc, kr, sr, wr, motor = units[0], units[1], units[2], units[3], units[4], units[5], units[6]
-    bx, by, bvx, bvy = base[0], base[1], base[2], base[3]
+    bx, by = load(base, POSITION), load(base, POSITION + 1)
+    bvx, bvy = load(base, VELOCITY), load(base, VELOCITY + 1)
     for k in range(k_begin, k_end):
         for j in range(pulled.shape[0]):
             store(pulled[j], FORCE, 0.0)
@@ -146,8 +148,7 @@ def substeps(k_begin, k_end, dt, bodies, hot, pulled, pull_force, base, units, d
             b = bodies[i]
             w, wd, rx, ry = middle(b, hot, i, bx, by, bvx, bvy)
             if not abs(wd) < limit:
-                base[0], base[1] = bx, by
-                return work, k, abs(wd)
+                return work, k, abs(wd), bx
             F = kr * max(sr - (w - wr), 0.0) - kc * max(sc + k * dsc - (wc - w), 0.0) - motor
             fx, fy = F * hot[i, 1], F * hot[i, 2]
             store(b, FORCE, fx)
@@ -157,10 +158,30 @@ def substeps(k_begin, k_end, dt, bodies, hot, pulled, pull_force, base, units, d
         if raw_step:
             call_space_step(space_step, space, dt)
         bx, by = bx + bvx * dt, by + bvy * dt
-    base[0], base[1] = bx, by
-    bx, by = load(base_body, POSITION), load(base_body, POSITION + 1)
-    bvx, bvy = load(base_body, VELOCITY), load(base_body, VELOCITY + 1)
+    bx, by = load(base, POSITION), load(base, POSITION + 1)
+    bvx, bvy = load(base, VELOCITY), load(base, VELOCITY + 1)
     for i in range(bodies.shape[0]):
-        w, wd, rx, ry = middle(bodies[i], hot, i, bx, by, bvx, bvy)
+        b = bodies[i]
+        w, wd, rx, ry = middle(b, hot, i, bx, by, bvx, bvy)
         middles[i, 0], middles[i, 1] = w, wd
-    return work, -1, 0.0
+        # cpBodyLocalToWorld(body, (lever, 0)): cpTransformPoint's arithmetic, term by term
+        ha = hot[i, 0]
+        middles[i, 2] = load(b, ROTATION) * ha + load(b, ROTATION + 2) * 0.0 + load(b, POSITION)
+        middles[i, 3] = load(b, ROTATION + 1) * ha + load(b, ROTATION + 3) * 0.0 + load(b, POSITION + 1)
+    return work, -1, 0.0, bx
+
+
+@kernel
+def motion(bodies, m, J, lever):
+    """(kinetic energy in J, an upper bound of any point's speed in m/s) of the segments at ``bodies`` (cpBody
+    addresses), each of mass ``m`` (kg) and moment ``J`` (kg m^2) about its centre, points at most ``lever`` (m)
+    from it: ``_Finger.motion``."""
+    sq_sum, w_sum, fastest = 0.0, 0.0, 0.0
+    for i in range(bodies.shape[0]):
+        b = bodies[i]
+        vx, vy, w = load(b, VELOCITY), load(b, VELOCITY + 1), load(b, ANGULAR_VELOCITY)
+        sq = vx * vx + vy * vy
+        sq_sum += sq
+        w_sum += w * w
+        fastest = max(fastest, math.sqrt(sq) + abs(w) * lever)
+    return 0.5 * m * sq_sum + 0.5 * J * w_sum, fastest

@@ -393,6 +393,7 @@ class _Finger:
         self.base = base
         self.mid_body = self.bodies[geom.mid - 1]
         self.handles = [access.handle(b) for b in self.bodies]
+        self.addresses = np.array([access.address(h) for h in self.handles] if access.fast else [], dtype=np.int64)
         self.mid_handle = access.handle(self.mid_body)
         # the sub-step loop's constants, as plain floats (numpy scalars cost 5x there): lever of the middle node on
         # its body, the open-side normal and the base node
@@ -426,6 +427,9 @@ class _Finger:
         """(kinetic energy in J, upper bound of any ribbon point's speed in m/s), in one pass over the bodies."""
         g, acc = self.geom, self.access
         ha = 0.5 * g.a
+        if acc.compiled:
+            from plant_models.chipmunk import motion
+            return motion(self.addresses, float(g.m), float(g.J), ha)
         rows = []
         for h in self.handles:
             v = acc.velocity(h)
@@ -556,14 +560,14 @@ class PymunkFingers:
     @property
     def gap(self):
         """Centre-line gap between the middles of the two ribbons, m (to the mirror image for one finger)."""
-        def compute():
-            if len(self.fingers) == 1:
-                f = self.fingers[0]
-                b = f.mid_body.local_to_world(f.half)
-                return float(-2.0 * (b[0] - self.base.position[0]))
-            p = [f.mid_body.local_to_world(f.half) for f in self.fingers]
-            return float(math.hypot(p[1][0] - p[0][0], p[1][1] - p[0][1]))
-        return self._cached("gap", compute)
+        return self._cached("gap", lambda: self._gap_of([f.mid_body.local_to_world(f.half) for f in self.fingers],
+                                                        self.base.position[0]))
+
+    def _gap_of(self, nodes, base_x):
+        """The gap from the middle nodes' world positions (m) and the base's x (m)."""
+        if len(nodes) == 1:
+            return float(-2.0 * (nodes[0][0] - base_x))
+        return float(math.hypot(nodes[1][0] - nodes[0][0], nodes[1][1] - nodes[0][1]))
 
     def _payload_contacts(self):
         """(normal impulse of the pads on the payload in the last pymunk step in N s, whether a pad touches it,
@@ -775,26 +779,25 @@ class PymunkFingers:
                 "hot": np.array([f.hot for f in self.fingers], dtype=float),
                 "pulled": np.array([] if self.pull is None else [acc.address(h) for h in self.pull.bodies],
                                    dtype=np.int64),
-                "none": np.zeros(0, dtype=np.int64), "base": np.zeros(4), "units": np.zeros(7),
-                "base_body": acc.address(acc.handle(self.base)), "middles": np.zeros((len(self.fingers), 2))}
-        base = k["base"]
-        (base[0], base[1]), (base[2], base[3]) = self.base.position, self.base.velocity
+                "none": np.zeros(0, dtype=np.int64), "units": np.zeros(7),
+                "base": acc.address(acc.handle(self.base)), "middles": np.zeros((len(self.fingers), 4))}
         k["units"][:] = units
-        args = (dt, k["bodies"], k["hot"], k["pulled"] if pulled else k["none"], pull_force, base, k["units"], dsc,
-                limit)
-        tail = self.access.step_addresses + (k["base_body"], k["middles"])
+        args = (dt, k["bodies"], k["hot"], k["pulled"] if pulled else k["none"], pull_force, k["units"], dsc, limit)
+        tail = self.access.step_addresses + (k["base"], k["middles"])
         sp, work, k_first, tunnel = self.space, 0.0, 0, -1
         if sp._bodies_to_check or sp._add_later or sp._remove_later or sp._post_step_callbacks:
-            work, tunnel, speed = substeps(0, 1, *args, work, False, *tail)
+            work, tunnel, speed, _ = substeps(0, 1, *args, work, False, *tail)
             if tunnel < 0:
                 sp.step(dt)
             k_first = 1
         if tunnel < 0:
-            work, tunnel, speed = substeps(k_first, n, *args, work, True, *tail)
+            work, tunnel, speed, base_x = substeps(k_first, n, *args, work, True, *tail)
         if tunnel >= 0:
             self.time += tunnel * dt
             self._tunnel(speed, dt)
-        self._cache["ws"] = (self._stamp, [tuple(m) for m in k["middles"].tolist()])
+        rows = k["middles"].tolist()
+        self._cache["ws"] = (self._stamp, [(w, wd) for w, wd, _, _ in rows])
+        self._cache["gap"] = (self._stamp, self._gap_of([(x, y) for _, _, x, y in rows], base_x))
         return work
 
     def _descend_step(self):

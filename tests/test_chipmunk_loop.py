@@ -108,11 +108,25 @@ def test_numpy_scalars_take_the_same_compiled_entry_as_pythons(loop):
     f = PymunkFingers(RIBBON_PNEUMATIC, ChainParams(N=16))
     f.step_units(1e-3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     k = f._kernel_args
-    fixed = (k["bodies"], k["hot"], k["none"], 0.0, k["base"], k["units"], 0.0, 10.0)
-    tail = f.access.step_addresses + (k["base_body"], k["middles"])
+    fixed = (k["bodies"], k["hot"], k["none"], 0.0, k["units"], 0.0, 10.0)
+    tail = f.access.step_addresses + (k["base"], k["middles"])
     python = chipmunk.substeps(0, 0, 1e-4, *fixed, 0.5, True, *tail)
     numpy = chipmunk.substeps(np.int64(0), np.int64(0), np.float64(1e-4), *fixed, np.float64(0.5), np.bool_(True),
                               *tail)
-    assert python == numpy == (0.5, -1, 0.0)
+    assert python == numpy == (0.5, -1, 0.0, f.base.position[0])
     if jit.ROUTE == "native":
         assert len(chipmunk.substeps._entries) == 1
+
+
+def test_the_compiled_motion_check_reads_what_pymunk_reads(loop):
+    """The kinetic energy and fastest point of a snapping ribbon, from the struct and from pymunk's getters."""
+    loop("compiled")
+    f = PymunkFingers(RIBBON_PNEUMATIC, ChainParams(N=16))
+    for _ in range(30):                                          # into the snap: every segment moving
+        f.step_units(1e-3, 20.0, 0.02, f.w_open, 0.0, 0.0, 0.0, 0.0)    # about three snap forces
+    finger = f.fingers[0]
+    compiled = finger.motion()
+    finger.access.compiled = False
+    python = finger.motion()
+    assert compiled[1] == python[1] > 0.1                       # a max: the same number (m/s)
+    assert compiled[0] == pytest.approx(python[0], rel=1e-14)    # a sum: numpy adds in another order (J)
