@@ -299,6 +299,10 @@ def _chipmunk_lib():
 
 _COMPILED_LOOP = []
 
+_PYMUNK_PENDING = ("_bodies_to_check", "_add_later", "_remove_later", "_post_step_callbacks")
+"""What pymunk's ``Space.step`` does besides Chipmunk's step: pymunk 7 checks the masses of bodies added since the last
+step, both add and remove objects a callback asked for and run post-step callbacks (a name a version lacks: none)."""
+
 
 def _compiled_loop(ffi, lib):
     """Whether the sub-step loop may run compiled (``plant_models.chipmunk``): a compiled kernel route and this
@@ -785,7 +789,7 @@ class PymunkFingers:
         args = (dt, k["bodies"], k["hot"], k["pulled"] if pulled else k["none"], pull_force, k["units"], dsc, limit)
         tail = self.access.step_addresses + (k["base"], k["middles"])
         sp, work, k_first, tunnel = self.space, 0.0, 0, -1
-        if sp._bodies_to_check or sp._add_later or sp._remove_later or sp._post_step_callbacks:
+        if any(getattr(sp, name, None) for name in _PYMUNK_PENDING):
             work, tunnel, speed, _ = substeps(0, 1, *args, work, False, *tail)
             if tunnel < 0:
                 sp.step(dt)
