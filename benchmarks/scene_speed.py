@@ -135,6 +135,11 @@ def suite_time(tree):
     for line in lines:
         if line.startswith("FAILED "):
             print(f"  {tree.name}: {line}", flush=True)
+    if done.returncode != 0:                        # keep what pytest said: a flake seen once must be readable
+        fd, path = tempfile.mkstemp(prefix=f"scene_speed_suite_{tree.name}_", suffix=".txt")
+        with os.fdopen(fd, "w") as f:
+            f.write(done.stdout + "\n--- stderr ---\n" + done.stderr)
+        print(f"  {tree.name}: the suite's whole output is in {path}", flush=True)
     return wall, lines[-1].strip("= ") if lines else f"exit {done.returncode}"
 
 
