@@ -267,8 +267,14 @@ FRESH_SCRIPT = textwrap.dedent("""
         s.terminate()
     except Exception as exc:
         out["error"] = str(exc)
+        fatal = getattr(exc, "status", None) == 4
+    else:
+        fatal = False
     finally:
-        s.freeInstance()                   # an importer frees what it instantiated (fmi2FreeInstance)
+        # an importer frees what it instantiated (fmi2FreeInstance), but after fmi2Fatal it calls nothing more (FMI
+        # 2.0, docs/fmu.md): freeing pythonfmu's instance then corrupted the heap at exit, now and then
+        if not fatal:
+            s.freeInstance()
     print(json.dumps(out))
 """)
 
