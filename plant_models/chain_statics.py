@@ -2,7 +2,8 @@
 
 Why. Every pymunk scene starts with its static reference: the snap point follows the displacement-controlled path
 over 200 equilibria of the chain (``ChainGeometry.snap_point``), about 800 Newton steps of a 19 x 19 KKT system.
-In numpy that took 0.09 s per process, mostly the calls' overhead on such small arrays; here a few ms.
+In numpy the 200 equilibria took 0.09-0.15 s per process, mostly the calls' overhead on such small arrays; compiled,
+0.011 s (snap_point's stability check of each point, still numpy, is most of its 0.045 s now).
 
 The system is the one ``ChainGeometry.equilibrium`` builds (its numpy form stays the reference: the two agree to
 1e-12, ``tests/test_chain_statics.py``). Unknowns: the segment angles theta (N), the end reaction lam (2) and, with

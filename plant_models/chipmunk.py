@@ -2,8 +2,8 @@
 compiled code.
 
 Why. A pymunk scene's coupling step runs 5-10 Chipmunk steps, and before each one the bending units push on each
-finger's middle body. In Python that push cost about as much as Chipmunk's step itself (14 us against 17 us per
-sub-step in pneumatic_pick_tape), even on Chipmunk's C functions. Here the whole loop is one kernel call.
+finger's middle body. In Python, even on Chipmunk's C functions, that push cost about 8 us per sub-step beside
+Chipmunk's own 14 us (pneumatic_pick_tape: 0.3 s of a 1.65 s run). Here the whole loop is one kernel call.
 
 How. A kernel cannot call cffi's functions, and Chipmunk's getters return structs by value, so the kernel reads the
 body struct itself: ``load(address, slot)`` and ``store(address, slot, value)`` read and write the float64 at
