@@ -43,7 +43,7 @@ def warm_up():
     ax.plot([0.0, 1.0], [0.0, 1.0], label="warm-up")
     ax.set_ylabel("gauge pressure [kPa]")
     ax.legend(**LEGEND)
-    fig.savefig(io.BytesIO(), format="png", dpi=110, pil_kwargs={"compress_level": 3})
+    save(fig, io.BytesIO())
 
 
 DPI = 110
@@ -55,7 +55,8 @@ def plot_run(path, result):
 
 
 def save(fig, path):
-    fig.savefig(path, dpi=DPI, pil_kwargs={"compress_level": 3})    # zlib 3: a third of level 6's time, ~10 % larger
+    """``fig`` as PNG to ``path`` (a file name or a binary file object)."""
+    fig.savefig(path, format="png", dpi=DPI, pil_kwargs={"compress_level": 3})    # zlib 3: a third of level 6's time, ~10 % larger
 
 
 def figure(result):

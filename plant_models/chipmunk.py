@@ -164,10 +164,9 @@ def substeps(k_begin, k_end, dt, bodies, hot, pulled, pull_force, units, dsc, li
         b = bodies[i]
         w, wd, rx, ry = middle(b, hot, i, bx, by, bvx, bvy)
         middles[i, 0], middles[i, 1] = w, wd
-        # cpBodyLocalToWorld(body, (lever, 0)): cpTransformPoint's arithmetic, term by term
-        ha = hot[i, 0]
-        middles[i, 2] = load(b, ROTATION) * ha + load(b, ROTATION + 2) * 0.0 + load(b, POSITION)
-        middles[i, 3] = load(b, ROTATION + 1) * ha + load(b, ROTATION + 3) * 0.0 + load(b, POSITION + 1)
+        # cpBodyLocalToWorld(body, (lever, 0)): cpTransformPoint's arithmetic, term by term (rx, ry = a, b x lever)
+        middles[i, 2] = rx + load(b, ROTATION + 2) * 0.0 + load(b, POSITION)
+        middles[i, 3] = ry + load(b, ROTATION + 3) * 0.0 + load(b, POSITION + 1)
     return work, -1, 0.0, bx
 
 

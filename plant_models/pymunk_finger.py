@@ -104,6 +104,7 @@ class ChainGeometry:
         self.phi = self.Dop @ self.psi0                        # rest angles of the joints, rad
         self.b_phi = self.Dop.T @ (self.kj * self.phi)         # generalized force of the rest angles
         self.mid_mask = (np.arange(N) < self.mid).astype(float)
+        self._newton_work = {}                                 # n -> the compiled Newton's work arrays
 
     def _imperfection(self):
         """Stress-free segment angles: chain.imperfection * a seeded mix of sin(n pi s / L), n = 1..3, peak 1."""
@@ -164,7 +165,7 @@ class ChainGeometry:
         n = N + 2 + (1 if held else 0)
         if jit.KERNEL == "compiled" and self.compiled_statics:
             from plant_models.chain_statics import newton
-            work = self.__dict__.setdefault("_newton_work", {})
+            work = self._newton_work
             if n not in work:                                 # the kernel's work arrays, kept (one entry lookup)
                 work[n] = (np.empty((n, n)), np.empty(n), np.empty(n, dtype=np.int64))
             A, r, piv = work[n]
