@@ -252,6 +252,7 @@ class FmuBlock(Block):
                          for kind in ("Real", "Integer", "Boolean", "String")}
         self._out = {}
         self._readers = None
+        self._input_writers = {}
         self._stale = False
         self._worst = 0      # worst FMI status returned so far (3 error, 4 fatal)
 
@@ -298,6 +299,10 @@ class FmuBlock(Block):
         for key, value in self.parameters.items():
             self._write(self.variables[key], value)
         self._call("exitInitializationMode")
+        self._component = self._fmu.component
+        self._c_functions = {name: getattr(self._fmu.dll, name)
+                             for name in ("fmi2DoStep", "fmi2SetReal", "fmi2GetReal", "fmi2GetInteger",
+                                          "fmi2GetBoolean")}
         self._refresh()
 
     def _make_callbacks(self):
@@ -331,9 +336,22 @@ class FmuBlock(Block):
         try:
             return getattr(self._fmu, method)(*args, **kwargs)
         except FMICallException as exc:
-            self._worst = max(self._worst, exc.status)
-            text = f"FMU {self.name}: {exc.function} failed ({_FMI_STATUS_NAMES[exc.status]}){self._logged()}"
-            raise (NumericalError if exc.status == 2 else InterfaceError)(text) from exc
+            self._failed(exc.function, exc.status, exc)
+
+    def _fmi2(self, function, *args):
+        """``function`` of the FMI 2.0 C API (``fmi2DoStep``, ``fmi2GetReal`` ...) called on the binary with this
+        instance, its status checked as :meth:`_call` checks it. For the calls of every step: fmpy's method around
+        each (its argument arrays, a logging wrapper that looks the function up) cost more than the call itself.
+        The C functions are the ones fmpy loaded, with the argument types it set."""
+        status = self._c_functions[function](self._component, *args)
+        if status > 1:                                   # worse than fmi2Warning
+            self._failed(function, status)
+        return status
+
+    def _failed(self, function, status, cause=None):
+        self._worst = max(self._worst, status)
+        text = f"FMU {self.name}: {function} failed ({_FMI_STATUS_NAMES[status]}){self._logged()}"
+        raise (NumericalError if status == 2 else InterfaceError)(text) from cause
 
     def terminate(self):
         """Terminate and free the instance, as far as FMI 2.0 allows after the worst status seen.
@@ -375,23 +393,35 @@ class FmuBlock(Block):
         self._stale = self._stale or bool(self.feedthrough)
 
     def set_inputs(self, names, values):
-        reals = [(self.variables[n].valueReference, float(v)) for n, v in zip(names, values)
-                 if self.variables[n].type == "Real"]
-        if reals:
-            self._call("setReal", [vr for vr, _ in reals], [v for _, v in reals])
-        for n, v in zip(names, values):
-            if self.variables[n].type != "Real":
-                self._write(self.variables[n], v)
+        key = tuple(names)
+        writer = self._input_writers.get(key)
+        if writer is None:
+            writer = self._input_writers[key] = self._make_input_writer(names)
+        reals, vr, n, buffer, others = writer
+        if n:
+            buffer[:] = [float(values[k]) for k in reals]
+            self._fmi2("fmi2SetReal", vr, n, buffer)
+        for k in others:
+            self._write(self.variables[names[k]], values[k])
         self._stale = self._stale or bool(self.feedthrough)
+
+    def _make_input_writer(self, names):
+        """For inputs ``names``: (positions of the Real ones, their value references as a C array, how many, a C
+        array for their values, positions of the others): one fmi2SetReal for every Real input."""
+        from fmpy.fmi2 import fmi2Real, fmi2ValueReference
+
+        reals = [k for k, name in enumerate(names) if self.variables[name].type == "Real"]
+        n = len(reals)
+        vr = (fmi2ValueReference * n)(*[self.variables[names[k]].valueReference for k in reals])
+        return reals, vr, n, (fmi2Real * n)(), [k for k in range(len(names)) if k not in reals]
 
     def _refresh(self):
         """Read every output with one FMI call per type: fmi2GetReal and its kin on arrays made once per instance
         (fmpy's getReal builds both arrays at every call); strings through fmpy's getString."""
         if self._readers is None:
             self._readers = self._make_readers()
-        component = self._fmu.component
         for function, names, vr, n, values in self._readers:
-            self._call(function, component, vr, n, values)
+            self._fmi2(function, vr, n, values)
             self._out.update(zip(names, values[:]))       # what fmpy's getReal/getInteger/getBoolean return
         strings = self._by_type["String"]
         if strings:
@@ -419,7 +449,7 @@ class FmuBlock(Block):
         return self._out[name]
 
     def do_step(self, t, h):
-        self._call("doStep", currentCommunicationPoint=t, communicationStepSize=h)
+        self._fmi2("fmi2DoStep", t, h, 1)          # noSetFMUStatePriorToCurrentPoint = fmi2True, as fmpy's doStep
         self._refresh()
 
     # --- rollback --------------------------------------------------------------------------------------------------

@@ -10,8 +10,10 @@ import math
 import shutil
 from pathlib import Path
 
+import numpy as np
+
 from cosim.errors import NumericalError
-from cosim.recorder import format_row
+from cosim.recorder import format_rows
 
 
 def write_results(folder, result, plot=True, before_summary=None):
@@ -44,12 +46,10 @@ def column_name(name, unit):
 def write_timeseries(path, t, columns):
     """CSV with SI columns; each header names its unit (``chamber_pressure_Pa``; dimensionless ones bare)."""
     names = ["time_s"] + [column_name(n, u) for n, (u, _) in columns.items()]
-    arrays = [v for _, v in columns.values()]
+    block = np.array([np.asarray(v, dtype=float) for _, v in columns.values()]).T.reshape(len(t), len(columns))
     with open(path, "w", newline="", encoding="utf-8") as f:
-        w = csv.writer(f)
-        w.writerow(names)
-        for i, ti in enumerate(t):
-            w.writerow(format_row(ti, (a[i] for a in arrays)))
+        csv.writer(f).writerow(names)
+        f.write(format_rows(np.asarray(t, dtype=float), block))
 
 
 def write_json(path, data):

@@ -12,7 +12,7 @@ its row, and at the end calls ``recorder.close() -> (time array, {name: array})`
   (``benchmarks/long_run_memory.py`` measures both). With ``path=None`` it writes nothing (an error-check pass).
 
 The CSV it writes is byte for byte what :func:`cosim.output.write_timeseries` writes from memory (one row format,
-:func:`format_row`).
+:func:`format_rows`).
 """
 
 import csv
@@ -41,9 +41,16 @@ SPACE_MARGIN = 2.0
 (``-1.23456789012e-05,``), twice :data:`BYTES_PER_VALUE`."""
 
 
-def format_row(t, values):
-    """One CSV row: SI values with 12 significant digits (``timeseries.csv``)."""
-    return [f"{t:.12g}", *(f"{float(x):.12g}" for x in values)]
+def format_rows(t, block):
+    """CSV lines of ``timeseries.csv`` (csv's ``\\r\\n`` ends), one per time in ``t``: the time, then the row of the
+    (n, columns) ``block``, SI values with 12 significant digits.
+
+    One ``%`` format per row on Python floats: formatting each numpy value on its own took three times as long, and
+    was a tenth of a recorded run. ``%.12g`` prints what ``f"{x:.12g}"`` prints.
+    """
+    table = np.column_stack((t, block))
+    line = ",".join(["%.12g"] * table.shape[1]) + "\r\n"
+    return "".join([line % tuple(r) for r in table.tolist()])
 
 
 class MemoryRecorder:
@@ -153,7 +160,7 @@ class StreamingRecorder:
         block = np.asarray(self.rows[:n], dtype=float).reshape(n, len(self.names))
         del self.times[:n], self.rows[:n]
         if self._file is not None:
-            self._csv.writerows(format_row(ti, row[self.written]) for ti, row in zip(t, block))
+            self._file.write(format_rows(t, block[:, self.written]))
             self.bytes_written = self._file.tell()
         self._kept.add(t, block[:, self._kept_index])
         if not self.full:

@@ -435,14 +435,37 @@ class ValveScheduleAt(ValveSchedule):
         return (1.0 if self.t >= self.t_open - 1e-12 else 0.0) if name == "inlet" else 0.0
 
 
-def test_input_out_of_range_is_logged_and_refused(fmu, caplog):
+@pytest.mark.parametrize("path", ["set_input", "set_inputs"])
+def test_input_out_of_range_is_logged_and_refused(fmu, caplog, path):
+    # set_input goes through fmpy's setReal; set_inputs (the master's path) makes one fmi2SetReal on the binary for
+    # every Real input: the same refusal. pythonfmu answers the plant's ValueError with fmi2Fatal, so each path gets
+    # an instance of its own (after fmi2Fatal nothing more may be called).
     block = FmuBlock("plant", fmu)
     block.initialize(0.0)
     try:
         with caplog.at_level(logging.INFO, logger="cosim.fmu.plant"):
-            with pytest.raises(InterfaceError, match=r"fmi2SetReal failed .*input inlet_valve_cmd = 1.5 is not "
-                                                     r"allowed: must be in \[0, 1\]"):
-                block.set_input("inlet_valve_cmd", 1.5)
+            with pytest.raises(InterfaceError, match=r"fmi2SetReal failed \(fatal\).*input inlet_valve_cmd = 1.5 "
+                                                     r"is not allowed: must be in \[0, 1\]"):
+                if path == "set_input":
+                    block.set_input("inlet_valve_cmd", 1.5)
+                else:
+                    block.set_inputs(["exhaust_valve_cmd", "inlet_valve_cmd"], [0.0, 1.5])
+    finally:
+        block.terminate()
+
+
+def test_a_step_the_fmu_discards_is_a_numerical_error_naming_the_call(fmu):
+    # fmi2DoStep at a time that is not the plant's own is answered fmi2Discard: the block raises NumericalError (a
+    # smaller step could help), names the call and quotes the FMU's log; a step from the right time then goes on
+    from cosim.errors import NumericalError
+
+    block = FmuBlock("plant", fmu)
+    block.initialize(0.0)
+    try:
+        with pytest.raises(NumericalError, match=r"FMU plant: fmi2DoStep failed \(discard\); the FMU logged: "):
+            block.do_step(0.5, H)
+        block.do_step(0.0, H)
+        assert block.get_output("chamber_pressure") == pytest.approx(0.0, abs=1e-6)
     finally:
         block.terminate()
 
