@@ -184,3 +184,18 @@ def motion(bodies, m, J, lever):
         w_sum += w * w
         fastest = max(fastest, math.sqrt(sq) + abs(w) * lever)
     return 0.5 * m * sq_sum + 0.5 * J * w_sum, fastest
+
+
+@kernel
+def lowest(bodies, ends):
+    """The lowest point of the segments on ``bodies`` (cpBody addresses) in the world, m: per segment, row i of
+    ``ends`` holds its local ends (ax, ay, bx, by) and its radius (m); the lower end's world height (the arithmetic of
+    ``cpBodyLocalToWorld``) less the radius. ``fabric.FabricStack._lowest_of``."""
+    low = math.inf
+    for i in range(bodies.shape[0]):
+        b = bodies[i]
+        sin_, cos_, y0 = load(b, ROTATION + 1), load(b, ROTATION + 3), load(b, POSITION + 1)
+        ya = sin_ * ends[i, 0] + cos_ * ends[i, 1] + y0
+        yb = sin_ * ends[i, 2] + cos_ * ends[i, 3] + y0
+        low = min(low, min(ya, yb) - ends[i, 4])
+    return low

@@ -21,6 +21,8 @@ pymunk is passed in by the caller (only the pymunk fingers import it).
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from plant_models.errors import ModelConfigError
 from plant_models.payload import TableParams, add_table
 
@@ -110,7 +112,7 @@ class FabricStack:
         self.pad_finger = {id(s): k for k, f in enumerate(fingers.fingers) for s in f.shapes}
         self.pinch_distance = 2.0 * fingers.pad_radius + 2.0 * p.thickness + 1e-3
         acc = fingers.access                                 # Chipmunk's own transform on the raw body pointers
-        self._to_world = acc.local_to_world
+        self._to_world, self._fingers = acc.local_to_world, fingers
         top = self._lowest_of(_ends(acc, self.pad_shapes)) - p.clearance     # top surface of the stack
         self.stack_top = top
         root = math.sqrt(p.friction_fabric)
@@ -159,12 +161,19 @@ class FabricStack:
         return impulse, pinched, False
 
     def lifted(self):
-        """Indices (0 = bottom) of the sheets whose lowest point is ``lifted_margin`` above the stack's first top."""
+        """Indices (0 = bottom) of the sheets whose lowest point is ``lifted_margin`` above the stack's first top
+        (cached until the fingers' next step: the pull test and the outputs both ask)."""
         level = self.stack_top + self.params.lifted_margin
-        return [i for i, ends in enumerate(self._ends) if self._lowest_of(ends) > level]
+        return self._fingers._cached("lifted", lambda: [i for i, ends in enumerate(self._ends)
+                                                        if self._lowest_of(ends) > level])
 
     def _lowest_of(self, ends):
-        """Lowest point of segments in the world, m, from their ``_ends``: the lower end less the radius."""
+        """Lowest point of segments in the world, m, from their ``_ends``: the lower end less the radius. With the
+        compiled sub-step loop, ``chipmunk.lowest`` reads the bodies' transforms itself (the same arithmetic as
+        Chipmunk's ``cpBodyLocalToWorld``, two cffi calls per segment fewer)."""
+        if isinstance(ends, tuple):
+            from plant_models.chipmunk import lowest
+            return lowest(*ends)
         to_world = self._to_world
         return min(min(to_world(h, a).y, to_world(h, b).y) - r for h, a, b, r in ends)
 
@@ -199,5 +208,9 @@ def add_sheet(pymunk, space, p: FabricParams, x0, y, group):
 
 
 def _ends(access, shapes):
-    """(body handle, local end a, local end b, radius) of each segment shape: what ``_lowest_of`` reads, once."""
+    """What ``_lowest_of`` reads of segment shapes, once: a list of (body handle, local end a, local end b, radius),
+    or with the compiled sub-step loop ``chipmunk.lowest``'s arrays (body addresses; rows ax, ay, bx, by, radius)."""
+    if access.compiled:
+        return (np.array([access.address(access.handle(s.body)) for s in shapes], dtype=np.int64),
+                np.array([(*s.a, *s.b, s.radius) for s in shapes], dtype=float).reshape(len(shapes), 5))
     return [(access.handle(s.body), tuple(s.a), tuple(s.b), s.radius) for s in shapes]

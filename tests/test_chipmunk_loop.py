@@ -130,3 +130,23 @@ def test_the_compiled_motion_check_reads_what_pymunk_reads(loop):
     python = finger.motion()
     assert compiled[1] == python[1] > 0.1                       # a max: the same number (m/s)
     assert compiled[0] == pytest.approx(python[0], rel=1e-14)    # a sum: numpy adds in another order (J)
+
+
+def test_the_compiled_lowest_point_of_a_sheet_is_chipmunks(loop):
+    """fabric's lifted-sheet test reads each sheet's lowest point from the body structs (chipmunk.lowest): the same
+    heights as Chipmunk's cpBodyLocalToWorld on sheets disturbed by a closing, lifting gripper, bit for bit."""
+    from plant_models.fabric import FabricParams, _ends
+    from plant_models.ribbon import RIBBON_MOTOR
+
+    loop("compiled")
+    f = PymunkFingers(RIBBON_MOTOR, ChainParams(N=16), payload=FabricParams())
+    stack = f.payload
+    f.lift(0.1)
+    for _ in range(60):                                          # closing and lifting: sheets bent and rotated
+        f.step_units(1e-3, 20.0, 0.02, f.w_open, 0.0, 0.0, 0.0, 0.0)
+    compiled = [stack._lowest_of(ends) for ends in stack._ends]
+    assert all(isinstance(ends, tuple) for ends in stack._ends)    # the kernel's arrays were used
+    f.access.compiled = False
+    python = [stack._lowest_of(_ends(f.access, [s for _, s in sheet])) for sheet in stack.sheets]
+    assert compiled == python
+    assert max(abs(b.angle) for b in stack.bodies) > 1e-5         # segments turned: the rotation's terms count
