@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from plant_models import chipmunk
 from plant_models.errors import ModelConfigError
 from plant_models.payload import TableParams, add_table
 
@@ -172,8 +173,7 @@ class FabricStack:
         compiled sub-step loop, ``chipmunk.lowest`` reads the bodies' transforms itself (the same arithmetic as
         Chipmunk's ``cpBodyLocalToWorld``, two cffi calls per segment fewer)."""
         if isinstance(ends, tuple):
-            from plant_models.chipmunk import lowest
-            return lowest(*ends)
+            return chipmunk.lowest(*ends)
         to_world = self._to_world
         return min(min(to_world(h, a).y, to_world(h, b).y) - r for h, a, b, r in ends)
 

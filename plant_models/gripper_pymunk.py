@@ -52,7 +52,7 @@ class PymunkFinger:
         self.payload_start = self._payload_y()
         self.stats = {"pymunk_step_s": self.fingers.dt, "mirrored": self.fingers.mirrored,
                       "fingers_simulated": len(self.fingers.fingers)}
-        self._lifting = False
+        self._lift_phase = "before"        # before, lifting, done
         self._gap = self._surface_gap()
         self._in_contact = False
 
@@ -115,13 +115,16 @@ class PymunkFinger:
         plant.record_event(t_event, "pad_contact", -1 if touching else 1)
 
     def _update_lift(self, t):
+        """Start the lift at its time and stop it at its end, once each (a stop also empties the fingers' output
+        caches: repeated at every coupling step of a hold, it cost the recomputation of the middles)."""
         plan = self.lift_plan
-        if not self._lifting and t >= plan.t_start - 1e-12:
+        if self._lift_phase == "before" and t >= plan.t_start - 1e-12:
             self.fingers.mark_slip_reference()
             self.fingers.lift(plan.speed)
-            self._lifting = True
-        if self._lifting and t >= plan.t_start + plan.distance / plan.speed - 1e-12:
+            self._lift_phase = "lifting"
+        if self._lift_phase == "lifting" and t >= plan.t_start + plan.distance / plan.speed - 1e-12:
             self.fingers.lift(0.0)
+            self._lift_phase = "done"
 
     # ---- outputs ---------------------------------------------------------------------------------------------
     def _surface_gap(self):

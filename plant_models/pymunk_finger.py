@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from plant_models import jit
+from plant_models import chipmunk, jit
 from plant_models.errors import ModelConfigError, PlantNumericalError
 from plant_models.payload import FINGER_CATEGORY, TABLE_CATEGORY
 from plant_models.ribbon import RIBBON_PNEUMATIC, RibbonParams, open_deflection
@@ -310,7 +310,6 @@ def _compiled_loop(ffi, lib):
     Chipmunk's body layout as the kernel reads it (checked once per process)."""
     if not _COMPILED_LOOP:
         import pymunk
-        from plant_models import chipmunk
         _COMPILED_LOOP.append(jit.KERNEL == "compiled" and chipmunk.layout_holds(lib, ffi, pymunk))
     return _COMPILED_LOOP[0]
 
@@ -433,8 +432,7 @@ class _Finger:
         g, acc = self.geom, self.access
         ha = 0.5 * g.a
         if acc.compiled:
-            from plant_models.chipmunk import motion
-            return motion(self.addresses, float(g.m), float(g.J), ha)
+            return chipmunk.motion(self.addresses, float(g.m), float(g.J), ha)
         rows = []
         for h in self.handles:
             v = acc.velocity(h)
@@ -774,8 +772,7 @@ class PymunkFingers:
         """The units' sub-step loop as one call of ``chipmunk.substeps``. Where pymunk has bookkeeping to do (a body
         added since the last step: it checks masses; objects added or removed in a callback), its ``Space.step``
         takes the first sub-step."""
-        from plant_models.chipmunk import substeps
-
+        substeps = chipmunk.substeps          # an attribute read: tests swap in its Python function
         k = self._kernel_args
         if k is None:
             acc = self.access
