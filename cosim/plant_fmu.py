@@ -4,7 +4,7 @@ import math
 from pathlib import Path
 
 from cosim.errors import ConfigError, InterfaceError
-from cosim.fmu import FmuBuildError, build_fmu, fmu_spec  # noqa: F401  (build_fmu: for callers building one)
+from cosim.fmu import FmuBuildError, build_fmu, cached_fmu, fmu_spec  # noqa: F401  (build_fmu, cached_fmu: for callers)
 
 
 def plant_fmu_block(path, name="plant", params=None, numerics=None, chain=None, parameters=None, **unsupported):

@@ -36,10 +36,11 @@ class RunResult:
 
 
 def build_plant_block(scene, numerics, workdir):
-    """The plant as a block: GripperPlant in process, or GripperPlant.fmu built from the same code (into workdir)."""
+    """The plant as a block: GripperPlant in process, or GripperPlant.fmu built from the same code (kept in the
+    bench's cache, cosim.fmu.cached_fmu; built into workdir where the cache cannot be written)."""
     if scene.plant == "fmu":
-        from cosim.plant_fmu import build_fmu, plant_fmu_block
-        fmu = build_fmu(workdir, finger=scene.finger)
+        from cosim.plant_fmu import build_fmu, cached_fmu, plant_fmu_block
+        fmu = cached_fmu(scene.finger) or build_fmu(workdir, finger=scene.finger)
         return plant_fmu_block(fmu, params=scene.params, numerics=numerics,
                                chain=scene.chain if scene.finger == "pymunk" else None,
                                payload=scene.payload, table=scene.table, lift=scene.lift)

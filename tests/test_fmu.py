@@ -387,6 +387,56 @@ def test_hcm_fmu_build_command(tmp_path, capsys):
         parser.parse_args(["fmu", "build", "--finger", "beam"])
 
 
+def test_a_scene_with_the_fmu_plant_builds_it_once_into_the_cache(tmp_path, monkeypatch):
+    # plant = "fmu" takes GripperPlant.fmu from the bench's cache (cosim.fmu.cached_fmu), named for the digest of
+    # what it is built from: built on first use, then reused; a damaged file is built again; another digest (an
+    # edited plant) builds a new one and removes the finger's old one; a cache that cannot be written builds into
+    # the run's own folder, and the run is the same.
+    from dataclasses import replace
+    from pathlib import Path
+
+    import importlib
+
+    import cosim.plant_fmu
+    from cosim.run import run_scene
+    from cosim.scene import load_scene
+
+    fmu_build = importlib.import_module("cosim.fmu.build")    # the module (cosim.fmu.build is also its function)
+    monkeypatch.setattr(fmu_build, "cache_folder", lambda: tmp_path / "cache" / "fmu")
+    builds = []
+    real_build = fmu_build.build_fmu
+
+    def counted(out, finger="rom"):
+        builds.append(finger)
+        return real_build(out, finger)
+    monkeypatch.setattr(fmu_build, "build_fmu", counted)
+    monkeypatch.setattr(cosim.plant_fmu, "build_fmu", counted)
+    first = fmu_build.cached_fmu("rom")
+    assert first == tmp_path / "cache" / "fmu" / f"GripperPlant-rom-{fmu_build.fmu_digest('rom')}.fmu"
+    assert fmu_build.cached_fmu("rom") == first and builds == ["rom"]          # reused
+    assert read_model_description(str(first)).modelName == "GripperPlant" and not validate(first)
+    assert sorted(p.name for p in first.parent.iterdir()) == [first.name]      # no build folder left behind
+
+    first.write_bytes(first.read_bytes()[:1000])                                # a truncated file
+    assert fmu_build.cached_fmu("rom") == first and builds == ["rom", "rom"]   # built again
+
+    monkeypatch.setattr(fmu_build, "fmu_digest", lambda finger="rom": "0123456789abcdef")
+    edited = fmu_build.cached_fmu("rom")
+    assert edited.name == "GripperPlant-rom-0123456789abcdef.fmu" and not first.exists()
+
+    scene = replace(load_scene(Path(__file__).parents[1] / "scenes" / "pneumatic_snap.toml", {"duration_s": 0.45}),
+                    plant="fmu", error_estimate=False)
+    cached_run = run_scene(scene, progress=False)
+    assert len(builds) == 3                                                     # the run took the cached FMU
+    (tmp_path / "cache").rename(tmp_path / "moved")
+    (tmp_path / "cache").write_text("a file where the cache folder would go")  # nothing can be written there
+    assert fmu_build.cached_fmu("rom") is None
+    fallback_run = run_scene(scene, progress=False)
+    assert len(builds) == 4                                                     # built into the run's folder
+    np.testing.assert_array_equal(fallback_run.columns["chamber_pressure"][1],
+                                  cached_run.columns["chamber_pressure"][1])
+
+
 def test_pymunk_finger_fmu_matches_the_in_process_pymunk_plant(tmp_path):
     # `--finger pymunk`: the same chambers and valves with the pymunk chain fingers (PymunkGripperPlant). Pymunk is
     # deterministic for the same inputs, so the FMU under the master reproduces the in-process plant to 1e-9; the FMU

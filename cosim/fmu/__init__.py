@@ -4,4 +4,5 @@ This package imports only the plant (``plant_models``), pythonfmu and fmpy (test
 builds carries the plant and nothing of the co-simulation.
 """
 
-from cosim.fmu.build import FINGERS, REQUIREMENTS, FmuBuildError, build, build_fmu, fmu_spec, validate  # noqa: F401
+from cosim.fmu.build import (FINGERS, REQUIREMENTS, FmuBuildError, build, build_fmu, cached_fmu,  # noqa: F401
+                             fmu_spec, validate)

@@ -13,6 +13,7 @@ source shipped in the FMU's resources (the same code ``hcm run`` imports; nothin
 
 import json
 import math
+import os
 import shutil
 import sys
 import tempfile
@@ -227,6 +228,68 @@ def build_fmu(out_dir, finger="rom"):
     if fmu.resolve() != target.resolve():
         shutil.move(fmu, target)
     return target
+
+
+def cache_folder():
+    """Where :func:`cached_fmu` keeps its builds: ``fmu/`` in the bench's cache (``plant_models.jit.cache_root()``)."""
+    from plant_models.jit import cache_root
+
+    return Path(cache_root()) / "fmu"
+
+
+def cached_fmu(finger="rom"):
+    """``GripperPlant.fmu`` for ``finger`` from the bench's cache, built there on first use; None when the cache
+    folder cannot be written (the caller then builds one with :func:`build_fmu`).
+
+    A build takes about 0.25 s, a fifth of a 3.6 s CAN scene's whole run, and ``plant = "fmu"`` would build one per
+    run. The file is named for the content of everything that goes into it (:func:`fmu_digest`), so any edit of the
+    plant, the slave or this builder builds a new one, and the older build of that finger is removed. A build is
+    written beside its final name and renamed into place, so a process never reads a half-written FMU; a file that
+    is not a readable FMU is built again."""
+    folder = cache_folder()
+    path = folder / f"GripperPlant-{finger}-{fmu_digest(finger)}.fmu"
+    if _readable(path):
+        return path
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(prefix=".build-", dir=folder) as tmp:
+            os.replace(build_fmu(tmp, finger), path)
+    except OSError:
+        return None
+    for old in folder.glob(f"GripperPlant-{finger}-*.fmu"):
+        if old != path:
+            old.unlink(missing_ok=True)
+    return path
+
+
+def _readable(path):
+    try:
+        with zipfile.ZipFile(path) as z:
+            return z.getinfo("modelDescription.xml").file_size > 0 and z.testzip() is None
+    except (OSError, KeyError, zipfile.BadZipFile):
+        return False
+
+
+def fmu_digest(finger="rom"):
+    """A digest of what a ``GripperPlant.fmu`` for ``finger`` is built from: every file of ``plant_models`` (the FMU
+    ships them, and its interface spec is computed from them), the slave, this builder, and the versions of Python,
+    pythonfmu and numpy (the spec's start values are numpy's arithmetic)."""
+    import hashlib
+
+    import numpy
+    import plant_models
+    import pythonfmu
+
+    from cosim.fmu import slave
+
+    package = Path(plant_models.__file__).parent
+    files = [f for f in sorted(package.rglob("*")) if f.is_file() and "__pycache__" not in f.parts]
+    digest = hashlib.sha256()
+    for f in [*files, Path(slave.__file__), Path(__file__)]:
+        digest.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
+    digest.update(f"{finger} {sys.version_info[0]}.{sys.version_info[1]} {pythonfmu.__version__} "
+                  f"{numpy.__version__}".encode())
+    return digest.hexdigest()[:16]
 
 
 def fmu_spec(path):
