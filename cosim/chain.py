@@ -1,6 +1,6 @@
 """The whole bench chain of a CAN scene, with the hooks a test campaign needs: bench -> CAN -> firmware -> plant.
 
-    fmus = FmuCache(workdir)                       # GripperPlant.fmu built once from the current code, per finger
+    fmus = FmuCache(workdir)                       # GripperPlant.fmu of the current code, per finger
     run = run_chain(scene, fmus, bench=..., firmware_config=..., faults=(StuckValve(...),))
     run.signals["chamber_pressure"], run.firmware.fault_name(), run.bus["dropped"], run.bench_states
 
@@ -78,7 +78,9 @@ class ChainBench:
 
 
 class FmuCache:
-    """GripperPlant.fmu per finger model, built on first use into ``workdir`` (a temporary folder by default)."""
+    """GripperPlant.fmu per finger model: the bench's cached build of the current code (``cosim.fmu.cached_fmu``),
+    or, where that cache cannot be written, one built on first use into ``workdir`` (a temporary folder by
+    default)."""
 
     def __init__(self, workdir=None):
         self._tmp = None if workdir is not None else tempfile.TemporaryDirectory(prefix="hcm-campaign-fmu-")
@@ -87,8 +89,8 @@ class FmuCache:
 
     def path(self, finger):
         if finger not in self.paths:
-            from cosim.plant_fmu import build_fmu
-            self.paths[finger] = build_fmu(self.workdir / finger, finger=finger)
+            from cosim.plant_fmu import build_fmu, cached_fmu
+            self.paths[finger] = cached_fmu(finger) or build_fmu(self.workdir / finger, finger=finger)
         return self.paths[finger]
 
     def cleanup(self):

@@ -42,7 +42,7 @@ def pytest_collection_modifyitems(items):
 
 @pytest.fixture(scope="session")
 def campaign():
-    """The campaign context of the session: GripperPlant.fmu built once from the current code, shared."""
+    """The campaign context of the session: GripperPlant.fmu of the current code (the bench's cached build), shared."""
     from cosim.campaign import Context
 
     ctx = Context()
