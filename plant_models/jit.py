@@ -23,6 +23,8 @@ import functools
 import hashlib
 import importlib.util
 import os
+import re
+import shutil
 import threading
 
 from plant_models import native
@@ -216,12 +218,56 @@ def _say_once(what, message, stacklevel):
 
 def _library():
     """The native object files of this code, per cache root (HCM_CACHE_DIR may change between tests); the sources'
-    digest is read once for each."""
+    digest is read once for each. The first use in a process marks this code's folder used, and a code version
+    seen for the first time (a compile ahead) prunes the cache to :data:`KEEP_VERSIONS`."""
     root = cache_root()
     lib = _LIBRARIES.get(root)
     if lib is None:
+        digest = kernel_sources_digest()
+        if not cache_is_warm():
+            prune_versions(root, digest)
+        try:
+            os.utime(native_dir())
+        except OSError:                  # not made yet: its first compile makes it
+            pass
         lib = _LIBRARIES.setdefault(root, native.Library(native_dir()))
     return lib
+
+
+KEEP_VERSIONS = 4
+"""Code versions (kernel-source digests) whose compiled kernels the cache keeps: this one and the most recently used
+others (an A/B benchmark against a baseline needs two; switching between a few branches compiles nothing again).
+About 8 MB each."""
+
+_DIGEST = re.compile(r"(?:(?P<module>\w+)-)?(?P<digest>[0-9a-f]{20})")
+
+
+def prune_versions(root, current, keep=KEEP_VERSIONS):
+    """Remove from the cache at ``root`` the compiled kernels of all code versions but ``current`` (a digest) and the
+    ``keep - 1`` most recently used others. Only this cache's own folders are looked at: ``native/<digest>`` and
+    ``numba/<module>-<digest>``; a version's last use is the newest modification time among its folders. Returns
+    the digests removed."""
+    folders = {}
+    for kind in ("native", "numba"):
+        try:
+            names = os.listdir(os.path.join(root, kind))
+        except OSError:
+            continue
+        for name in names:
+            match = _DIGEST.fullmatch(name)
+            path = os.path.join(root, kind, name)
+            if match and (match["module"] is None) == (kind == "native") and os.path.isdir(path):
+                folders.setdefault(match["digest"], []).append(path)
+
+    def last_use(digest):
+        return max(os.stat(p).st_mtime for p in folders[digest])
+
+    others = sorted((d for d in folders if d != current), key=last_use, reverse=True)
+    removed = others[max(keep - 1, 0):]
+    for digest in removed:
+        for path in folders[digest]:
+            shutil.rmtree(path, ignore_errors=True)
+    return removed
 
 
 class Kernel:

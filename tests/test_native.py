@@ -124,7 +124,13 @@ def test_a_damaged_record_is_compiled_again(tmp_path):
         assert done.returncode == 0, done.stderr
         return done.stdout.split()
 
+    old = [tmp_path / "native" / f"{k:020x}" for k in range(jit.KEEP_VERSIONS + 1)]   # other code versions' folders
+    for k, path in enumerate(old):
+        path.mkdir(parents=True)
+        os.utime(path, (1e9 + k, 1e9 + k))
     assert run() == ["3.0"]
+    # the cold start (this code's first compile) kept the KEEP_VERSIONS - 1 most recently used other versions
+    assert [p.exists() for p in old] == [False, False] + [True] * (jit.KEEP_VERSIONS - 1)
     folder = Path(env["HCM_CACHE_DIR"]) / "native" / jit.kernel_sources_digest()
     record, = folder.glob("valve.command_at-*.json")
     assert json.loads(record.read_text())["returns"] == ["f"]
@@ -179,3 +185,32 @@ def test_a_numba_that_does_not_import_leaves_the_uncompiled_kernels_in_python(tm
                           timeout=600)
     assert done.returncode == 0, done.stderr
     assert done.stdout.split() == ["[2.0,", "3.0]", "1"]
+
+
+def test_the_cache_keeps_the_most_recently_used_code_versions_only(tmp_path):
+    """prune_versions: this version and the KEEP_VERSIONS - 1 most recently used others stay (native and numba
+    folders of one digest count together); nothing that is not one of the cache's own digest folders is touched."""
+    def version(digest, age_s, modules=("stepper", "dirk")):
+        paths = [tmp_path / "native" / digest] + [tmp_path / "numba" / f"{m}-{digest}" for m in modules]
+        for p in paths:
+            p.mkdir(parents=True)
+            (p / "record.json").write_text("{}")
+            os.utime(p, (1e9 - age_s, 1e9 - age_s))
+        return paths
+
+    digests = [f"{k:020x}" for k in range(7)]
+    made = {d: version(d, age_s=100 * k) for k, d in enumerate(digests)}   # digests[0] used last
+    os.utime(made[digests[6]][1], (1e9 + 50, 1e9 + 50))     # an old version whose numba folder was used lately
+    current = "f" * 20
+    made[current] = version(current, age_s=10_000)           # this code: kept whatever its age
+    mine = [tmp_path / "notes.txt", tmp_path / "native" / "not-a-digest", tmp_path / "numba" / ("a" * 20)]
+    mine[0].write_text("mine")
+    mine[1].mkdir()
+    mine[2].mkdir()                                         # a digest name without a module: not numba's
+    removed = jit.prune_versions(str(tmp_path), current, keep=4)
+    assert sorted(removed) == sorted(digests[2:6])
+    kept = [current, digests[6], digests[0], digests[1]]
+    assert all(p.is_dir() for d in kept for p in made[d])
+    assert not any(p.exists() for d in removed for p in made[d])
+    assert all(p.exists() for p in mine)
+    assert jit.prune_versions(str(tmp_path / "nothing-here"), current) == []
