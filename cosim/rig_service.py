@@ -361,9 +361,12 @@ class RigService:
                 self._inbox.put(("leave", client, f"asked for channel {' '.join(words[1:])!r}, not "
                                  f"{self.channel!r}", time.perf_counter()))
                 return None
+            if expected == "rawmode":
+                # joined before the client hears its last ok: whatever another client sends once this one's
+                # handshake is done comes after the join in the master loop's inbox, and reaches it
+                self._inbox.put(("join", client, None, time.perf_counter()))
             sock.sendall(socketcand.OK.encode("ascii"))
         sock.settimeout(None)
-        self._inbox.put(("join", client, None, time.perf_counter()))
         for words in pending:  # commands that came in one read with the rawmode request
             if words[0] != "send":
                 raise socketcand.ProtocolError(f"'< {' '.join(words)} >' is not a raw-mode command")

@@ -128,6 +128,25 @@ def test_python_can_client_receives_the_rigs_telemetry_stamped_on_its_clock():
             assert abs(first.timestamp - time.time()) < 2.0
 
 
+def test_a_frame_sent_right_after_another_clients_handshake_reaches_it(monkeypatch):
+    # The join is queued for the master loop before the client hears its last < ok >, so a frame another client sends
+    # once that handshake is done is queued after it. (It was queued after the ok: a reader thread descheduled
+    # between the two let the frame reach the bus before the new client's node, and the client never saw it; once in
+    # about twelve runs on a loaded machine.) Here every join is delayed 0.3 s on its way into the queue.
+    class SlowJoins(queue.Queue):
+        def put(self, item, *args, **kwargs):
+            if item[0] == "join":
+                time.sleep(0.3)
+            super().put(item, *args, **kwargs)
+
+    with service_in_thread() as service:
+        service._inbox = SlowJoins()
+        with client(service) as a, client(service) as b:
+            a.send(can.Message(arbitration_id=0x3AD, is_extended_id=False, data=b"\x07"))
+            got = recv_id(b, 0x3AD)
+            assert got is not None and bytes(got.data) == b"\x07"
+
+
 def test_several_clients_see_each_others_frames_and_a_bad_one_is_dropped():
     with service_in_thread() as service:
         with client(service) as a, client(service) as b:
