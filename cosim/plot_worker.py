@@ -136,7 +136,7 @@ def _child(read):
     try:
         import select
 
-        from cosim.plot import RunFigure, plot_run, save, warm_up
+        RunFigure, plot_run, save, warm_up = _import_plot()
 
         def waiting():
             return not select.select([read], [], [], 0)[0]
@@ -162,6 +162,30 @@ def _child(read):
         return 0
     except BaseException:                # the parent draws it itself; the child must never unwind into its code
         return 1
+
+
+def _import_plot():
+    """cosim.plot's RunFigure, plot_run, save and warm_up, imported without matplotlib's 3D axes where matplotlib
+    allows it: ``matplotlib.figure`` imports ``matplotlib.projections``, which registers them by importing
+    ``mpl_toolkits.mplot3d`` (about 50 ms of the child's half second, the demo's critical path), inside a
+    try/except that warns and goes on. The run plot has no 3D axes. A matplotlib that will not import without
+    them is imported whole."""
+    import sys
+    import warnings
+
+    blocked = "matplotlib" not in sys.modules and "mpl_toolkits.mplot3d" not in sys.modules
+    if blocked:
+        sys.modules["mpl_toolkits.mplot3d"] = None       # import mpl_toolkits.mplot3d then raises ImportError
+    try:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="Unable to import Axes3D")
+            from cosim.plot import RunFigure, plot_run, save, warm_up
+    except ImportError:
+        if not blocked:
+            raise
+        del sys.modules["mpl_toolkits.mplot3d"]
+        from cosim.plot import RunFigure, plot_run, save, warm_up
+    return RunFigure, plot_run, save, warm_up
 
 
 def _receive(fd):

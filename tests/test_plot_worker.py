@@ -93,3 +93,39 @@ def test_an_early_worker_is_taken_by_the_run_or_stopped_and_reaped():
                            cwd=str(root))
         assert r.returncode == 0, r.stderr
         assert r.stdout.split() == ["True", "True", code]
+
+
+IMPORT = textwrap.dedent("""
+    import sys, warnings
+    if sys.argv[1] == "needs-3d":          # a matplotlib whose figure module will not import without its 3D axes
+        import importlib.abc
+
+        class Needs3D(importlib.abc.MetaPathFinder):
+            def find_spec(self, name, path, target=None):
+                if name == "matplotlib.figure":
+                    import mpl_toolkits.mplot3d
+                return None
+        sys.meta_path.insert(0, Needs3D())
+    from cosim.plot_worker import _import_plot
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        RunFigure, plot_run, save, warm_up = _import_plot()
+        warm_up()
+    print(type(sys.modules.get("mpl_toolkits.mplot3d")).__name__, len(caught))
+""")
+
+
+def test_the_child_imports_matplotlib_without_its_3d_axes_unless_matplotlib_needs_them(tmp_path):
+    # the plot child skips mpl_toolkits.mplot3d (a tenth of its import; the run plot has no 3D axes) and silences
+    # matplotlib's warning that 3D is unavailable; a matplotlib that needs it gets it. The child's PNG is the
+    # parent's (which imports matplotlib whole), byte for byte.
+    def run(mode):
+        r = subprocess.run([sys.executable, "-c", IMPORT, mode], capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0, r.stderr
+        return r.stdout.split()
+    assert run("plain") == ["NoneType", "0"]
+    assert run("needs-3d") == ["module", "0"]
+    assert _draw(tmp_path, "single") == ["True", "False"]
+    child = (tmp_path / "plot.png").read_bytes()
+    assert _draw(tmp_path, "thread") == ["False", "True"]
+    assert (tmp_path / "plot.png").read_bytes() == child
