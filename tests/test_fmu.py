@@ -3,6 +3,7 @@ and the same numbers as the in-process plant, here and in a fresh Python environ
 
 import json
 import logging
+import os
 import subprocess
 import sys
 import textwrap
@@ -390,8 +391,8 @@ def test_hcm_fmu_build_command(tmp_path, capsys):
 def test_a_scene_with_the_fmu_plant_builds_it_once_into_the_cache(tmp_path, monkeypatch):
     # plant = "fmu" takes GripperPlant.fmu from the bench's cache (cosim.fmu.cached_fmu), named for the digest of
     # what it is built from: built on first use, then reused; a damaged file is built again; another digest (an
-    # edited plant) builds a new one and removes the finger's old one; a cache that cannot be written builds into
-    # the run's own folder, and the run is the same.
+    # edited plant) builds a new one, and the builds of the KEEP_VERSIONS most recently used digests stay; a cache
+    # that cannot be written builds into the run's own folder, and the run is the same.
     from dataclasses import replace
     from pathlib import Path
 
@@ -419,20 +420,32 @@ def test_a_scene_with_the_fmu_plant_builds_it_once_into_the_cache(tmp_path, monk
 
     first.write_bytes(first.read_bytes()[:1000])                                # a truncated file
     assert fmu_build.cached_fmu("rom") == first and builds == ["rom", "rom"]   # built again
+    os.utime(first, (1e9 - 1, 1e9 - 1))                                         # used long ago
 
-    monkeypatch.setattr(fmu_build, "fmu_digest", lambda finger="rom": "0123456789abcdef")
-    edited = fmu_build.cached_fmu("rom")
-    assert edited.name == "GripperPlant-rom-0123456789abcdef.fmu" and not first.exists()
+    from plant_models.jit import KEEP_VERSIONS
+
+    versions = [f"{k:016x}" for k in range(KEEP_VERSIONS)]
+    for k, digest in enumerate(versions):                   # edits: each a new build, used one after the other
+        monkeypatch.setattr(fmu_build, "fmu_digest", lambda finger="rom", d=digest: d)
+        edited = fmu_build.cached_fmu("rom")
+        assert edited.name == f"GripperPlant-rom-{digest}.fmu"
+        os.utime(edited, (1e9 + k, 1e9 + k))
+    kept = sorted(p.name for p in first.parent.glob("*.fmu"))
+    assert kept == sorted(f"GripperPlant-rom-{d}.fmu" for d in versions)    # the oldest (the first) went
+    assert len(builds) == 2 + KEEP_VERSIONS
+    monkeypatch.setattr(fmu_build, "fmu_digest", lambda finger="rom": versions[0])
+    assert fmu_build.cached_fmu("rom").name == f"GripperPlant-rom-{versions[0]}.fmu"   # kept: not built again
+    assert len(builds) == 2 + KEEP_VERSIONS
 
     scene = replace(load_scene(Path(__file__).parents[1] / "scenes" / "pneumatic_snap.toml", {"duration_s": 0.45}),
                     plant="fmu", error_estimate=False)
     cached_run = run_scene(scene, progress=False)
-    assert len(builds) == 3                                                     # the run took the cached FMU
+    assert len(builds) == 2 + KEEP_VERSIONS                                     # the run took the cached FMU
     (tmp_path / "cache").rename(tmp_path / "moved")
     (tmp_path / "cache").write_text("a file where the cache folder would go")  # nothing can be written there
     assert fmu_build.cached_fmu("rom") is None
     fallback_run = run_scene(scene, progress=False)
-    assert len(builds) == 4                                                     # built into the run's folder
+    assert len(builds) == 3 + KEEP_VERSIONS                                     # built into the run's folder
     np.testing.assert_array_equal(fallback_run.columns["chamber_pressure"][1],
                                   cached_run.columns["chamber_pressure"][1])
 

@@ -243,12 +243,19 @@ def cached_fmu(finger="rom"):
 
     A build takes about 0.25 s, a fifth of a 3.6 s CAN scene's whole run, and ``plant = "fmu"`` would build one per
     run. The file is named for the content of everything that goes into it (:func:`fmu_digest`), so any edit of the
-    plant, the slave or this builder builds a new one, and the older build of that finger is removed. A build is
-    written beside its final name and renamed into place, so a process never reads a half-written FMU; a file that
-    is not a readable FMU is built again."""
+    plant, the slave or this builder builds a new one; as for the kernels, the builds of the most recently used
+    ``plant_models.jit.KEEP_VERSIONS`` code versions are kept (two commits compared side by side build nothing
+    again). A build is written beside its final name and renamed into place, so a process never reads a
+    half-written FMU; a file that is not a readable FMU is built again."""
+    from plant_models.jit import KEEP_VERSIONS
+
     folder = cache_folder()
     path = folder / f"GripperPlant-{finger}-{fmu_digest(finger)}.fmu"
     if _readable(path):
+        try:
+            os.utime(path)                               # used now: the pruning below keeps what was used last
+        except OSError:
+            pass
         return path
     try:
         folder.mkdir(parents=True, exist_ok=True)
@@ -256,9 +263,9 @@ def cached_fmu(finger="rom"):
             os.replace(build_fmu(tmp, finger), path)
     except OSError:
         return None
-    for old in folder.glob(f"GripperPlant-{finger}-*.fmu"):
-        if old != path:
-            old.unlink(missing_ok=True)
+    builds = sorted(folder.glob(f"GripperPlant-{finger}-*.fmu"), key=lambda p: p.stat().st_mtime, reverse=True)
+    for old in [b for b in builds if b != path][KEEP_VERSIONS - 1:]:
+        old.unlink(missing_ok=True)
     return path
 
 
