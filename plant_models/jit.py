@@ -24,7 +24,6 @@ import hashlib
 import importlib.util
 import os
 import re
-import shutil
 import threading
 
 from plant_models import native
@@ -240,13 +239,18 @@ others (an A/B benchmark against a baseline needs two; switching between a few b
 About 8 MB each."""
 
 _DIGEST = re.compile(r"(?:(?P<module>\w+)-)?(?P<digest>[0-9a-f]{20})")
+_OWN_FILES = {
+    "native": re.compile(r"[\w.]+-[0-9a-f]{20}\.json(?:\.\d+\.\d+\.tmp)?"),   # native._stem's records
+    "numba": re.compile(r"[\w.]+-\d+\.py\d+(?:\.\d+)?\.nb[ic]"),               # numba's index and data files
+}
+"""The files this cache writes in a version's folders: nothing else is removed from them."""
 
 
 def prune_versions(root, current, keep=KEEP_VERSIONS):
     """Remove from the cache at ``root`` the compiled kernels of all code versions but ``current`` (a digest) and the
-    ``keep - 1`` most recently used others. Only this cache's own folders are looked at: ``native/<digest>`` and
-    ``numba/<module>-<digest>``; a version's last use is the newest modification time among its folders. Returns
-    the digests removed."""
+    ``keep - 1`` most recently used others. Only this cache's own folders are looked at, ``native/<digest>`` and
+    ``numba/<module>-<digest>``, and in them only the files it writes (:data:`_OWN_FILES`); a folder goes once it is
+    empty. A version's last use is the newest modification time among its folders. Returns the digests pruned."""
     folders = {}
     for kind in ("native", "numba"):
         try:
@@ -257,17 +261,29 @@ def prune_versions(root, current, keep=KEEP_VERSIONS):
             match = _DIGEST.fullmatch(name)
             path = os.path.join(root, kind, name)
             if match and (match["module"] is None) == (kind == "native") and os.path.isdir(path):
-                folders.setdefault(match["digest"], []).append(path)
+                folders.setdefault(match["digest"], []).append((kind, path))
 
     def last_use(digest):
-        return max(os.stat(p).st_mtime for p in folders[digest])
+        return max(os.stat(path).st_mtime for _, path in folders[digest])
 
     others = sorted((d for d in folders if d != current), key=last_use, reverse=True)
     removed = others[max(keep - 1, 0):]
     for digest in removed:
-        for path in folders[digest]:
-            shutil.rmtree(path, ignore_errors=True)
+        for kind, path in folders[digest]:
+            _remove_own_files(path, _OWN_FILES[kind])
     return removed
+
+
+def _remove_own_files(folder, own):
+    """Delete the files in ``folder`` whose names ``own`` matches, then the folder if that emptied it."""
+    try:
+        for name in os.listdir(folder):
+            path = os.path.join(folder, name)
+            if own.fullmatch(name) and os.path.isfile(path) and not os.path.islink(path):
+                os.unlink(path)
+        os.rmdir(folder)
+    except OSError:                       # not empty (a file that is not ours), gone, or not ours to delete
+        pass
 
 
 class Kernel:

@@ -424,6 +424,8 @@ def test_a_scene_with_the_fmu_plant_builds_it_once_into_the_cache(tmp_path, monk
 
     from plant_models.jit import KEEP_VERSIONS
 
+    (first.parent / "GripperPlant-rom-mine.fmu").write_bytes(b"a user's copy")     # not a build: never removed
+    os.utime(first.parent / "GripperPlant-rom-mine.fmu", (1e9 - 2, 1e9 - 2))
     versions = [f"{k:016x}" for k in range(KEEP_VERSIONS)]
     for k, digest in enumerate(versions):                   # edits: each a new build, used one after the other
         monkeypatch.setattr(fmu_build, "fmu_digest", lambda finger="rom", d=digest: d)
@@ -431,7 +433,7 @@ def test_a_scene_with_the_fmu_plant_builds_it_once_into_the_cache(tmp_path, monk
         assert edited.name == f"GripperPlant-rom-{digest}.fmu"
         os.utime(edited, (1e9 + k, 1e9 + k))
     kept = sorted(p.name for p in first.parent.glob("*.fmu"))
-    assert kept == sorted(f"GripperPlant-rom-{d}.fmu" for d in versions)    # the oldest (the first) went
+    assert kept == sorted([f"GripperPlant-rom-{d}.fmu" for d in versions] + ["GripperPlant-rom-mine.fmu"])
     assert len(builds) == 2 + KEEP_VERSIONS
     monkeypatch.setattr(fmu_build, "fmu_digest", lambda finger="rom": versions[0])
     assert fmu_build.cached_fmu("rom").name == f"GripperPlant-rom-{versions[0]}.fmu"   # kept: not built again

@@ -189,12 +189,21 @@ def test_a_numba_that_does_not_import_leaves_the_uncompiled_kernels_in_python(tm
 
 def test_the_cache_keeps_the_most_recently_used_code_versions_only(tmp_path):
     """prune_versions: this version and the KEEP_VERSIONS - 1 most recently used others stay (native and numba
-    folders of one digest count together); nothing that is not one of the cache's own digest folders is touched."""
+    folders of one digest count together); of the others only the files the cache writes go, and a folder once it
+    is empty; nothing that is not one of the cache's own digest folders is touched."""
     def version(digest, age_s, modules=("stepper", "dirk")):
-        paths = [tmp_path / "native" / digest] + [tmp_path / "numba" / f"{m}-{digest}" for m in modules]
+        native = tmp_path / "native" / digest
+        native.mkdir(parents=True)
+        (native / f"stepper.plant_step-{'1' * 20}.json").write_text("{}")
+        (native / f"stepper.plant_step-{'1' * 20}.json.123.456.tmp").write_text("{")      # an interrupted write
+        paths = [native]
+        for m in modules:
+            folder = tmp_path / "numba" / f"{m}-{digest}"
+            folder.mkdir(parents=True)
+            (folder / f"{m}.plant_step-103.py311.nbi").write_bytes(b"index")
+            (folder / f"{m}.plant_step-103.py311.1.nbc").write_bytes(b"code")
+            paths.append(folder)
         for p in paths:
-            p.mkdir(parents=True)
-            (p / "record.json").write_text("{}")
             os.utime(p, (1e9 - age_s, 1e9 - age_s))
         return paths
 
@@ -207,10 +216,14 @@ def test_the_cache_keeps_the_most_recently_used_code_versions_only(tmp_path):
     mine[0].write_text("mine")
     mine[1].mkdir()
     mine[2].mkdir()                                         # a digest name without a module: not numba's
+    foreign = made[digests[5]][1] / "my_notes.txt"          # a user's file in a version's folder
+    foreign.write_text("mine")
+    os.utime(foreign.parent, (1e9 - 500, 1e9 - 500))        # as old as its version
     removed = jit.prune_versions(str(tmp_path), current, keep=4)
     assert sorted(removed) == sorted(digests[2:6])
     kept = [current, digests[6], digests[0], digests[1]]
-    assert all(p.is_dir() for d in kept for p in made[d])
-    assert not any(p.exists() for d in removed for p in made[d])
+    assert all(p.is_dir() and len(list(p.iterdir())) == 2 for d in kept for p in made[d])
+    assert not any(p.exists() for d in removed for p in made[d] if p != foreign.parent)
+    assert [p.name for p in foreign.parent.iterdir()] == ["my_notes.txt"]   # only the cache's own files went
     assert all(p.exists() for p in mine)
     assert jit.prune_versions(str(tmp_path / "nothing-here"), current) == []

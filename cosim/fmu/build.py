@@ -14,6 +14,7 @@ source shipped in the FMU's resources (the same code ``hcm run`` imports; nothin
 import json
 import math
 import os
+import re
 import shutil
 import sys
 import tempfile
@@ -263,7 +264,9 @@ def cached_fmu(finger="rom"):
             os.replace(build_fmu(tmp, finger), path)
     except OSError:
         return None
-    builds = sorted(folder.glob(f"GripperPlant-{finger}-*.fmu"), key=lambda p: p.stat().st_mtime, reverse=True)
+    own = re.compile(rf"GripperPlant-{finger}-[0-9a-f]{{16}}\.fmu")           # only this function's own builds
+    builds = sorted((b for b in folder.iterdir() if own.fullmatch(b.name) and b.is_file()),
+                    key=lambda b: b.stat().st_mtime, reverse=True)
     for old in [b for b in builds if b != path][KEEP_VERSIONS - 1:]:
         old.unlink(missing_ok=True)
     return path
