@@ -4,6 +4,7 @@ and the same numbers as the in-process plant, here and in a fresh Python environ
 import json
 import logging
 import os
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -273,7 +274,7 @@ FRESH_SCRIPT = textwrap.dedent("""
         fatal = False
     finally:
         # an importer frees what it instantiated (fmi2FreeInstance), but after fmi2Fatal it calls nothing more (FMI
-        # 2.0, docs/fmu.md): freeing pythonfmu's instance then corrupted the heap at exit, now and then
+        # 2.0, docs/fmu.md)
         if not fatal:
             s.freeInstance()
     print(json.dumps(out))
@@ -328,6 +329,97 @@ def test_fmu_runs_in_a_fresh_environment_after_the_documented_install(fmu, direc
     assert "fmi2EnterInitializationMode failed" in third["error"]
     errors = [m for status, cat, m in third["log"] if status == 3 and cat == "logStatusError"]
     assert errors and "No module named 'pymunk'" in errors[0] and "'pymunk>=6.6,<8'" in errors[0], third["log"]
+
+
+def test_instantiation_leaves_the_slave_module_dict_all_its_references(fmu, tmp_path):
+    # pythonfmu's fmi2Instantiate releases a reference to the slave module's __dict__ that it only borrowed; each
+    # instance takes it back (cosim/fmu/slave.py). Otherwise the importer frees the dict while it is still in use, at
+    # exit or in a garbage collection. Counted here through fmpy: the references to the dict that the garbage collector
+    # sees, against the dict's reference count. Three more instances must not change the difference; without the
+    # slave's fix the count falls three short. (Should pythonfmu fix it, the count is three over, and the slave's
+    # PYTHONFMU_RELEASES_MODULE_DICT must go.)
+    import gc
+
+    from fmpy import extract
+    from fmpy.fmi2 import FMU2Slave
+
+    md = read_model_description(str(fmu))
+    unzipdir = extract(str(fmu), str(tmp_path / "unzipped"))
+
+    def instantiate(n):
+        for k in range(n):
+            s = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier=md.coSimulation.modelIdentifier,
+                          instanceName=f"references{k}")
+            s.instantiate()
+            s.freeInstance()
+
+    def unseen_references():
+        held = [sys.modules["slave"].__dict__]     # in a list, a reference the collector sees
+        gc.collect()
+        seen = sum(gc.get_referents(r).count(held[0]) for r in gc.get_referrers(held[0]))
+        return sys.getrefcount(held[0]) - 1 - seen  # - 1: getrefcount's own argument
+
+    instantiate(1)                                  # imports the module `slave` from the FMU's resources
+    before = unseen_references()
+    instantiate(3)
+    assert unseen_references() == before
+
+
+VALGRIND_SCRIPT = textwrap.dedent("""
+    import sys, tempfile
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    fmu, variant = sys.argv[1], sys.argv[2]
+    md = read_model_description(fmu)
+    unzipdir = extract(fmu, tempfile.mkdtemp())
+    if variant == "without the slave's fixes":
+        sys.path.insert(0, str(unzipdir) + "/resources")
+        import slave                            # the module pythonfmu then imports: constructor messages are
+        slave.GripperPlant._log = slave.GripperPlant.log   # queued at once, and nothing is released at exit
+        slave._release_pythonfmu_state_at_exit = lambda resources: None
+    s = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier=md.coSimulation.modelIdentifier)
+    s.instantiate()                             # the constructor logs (HCM_KERNEL=python: the plain-Python kernel)
+    s.freeInstance()
+""")
+
+
+def _errors_in_binary(log):
+    """The valgrind errors of ``log`` (one per block of lines) with a frame in the FMU's binary."""
+    blocks, block = [], []
+    for line in log.splitlines():
+        text = line.split("== ", 1)[-1] if line.startswith("==") else line
+        if text.strip():
+            block.append(text)
+        elif block:
+            blocks.append("\n".join(block))
+            block = []
+    return [b for b in blocks + ["\n".join(block)] if "GripperPlant.so" in b and not b.startswith("HEAP SUMMARY")]
+
+
+@pytest.mark.valgrind
+@pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind is not installed")
+def test_importing_process_makes_no_invalid_access_in_pythonfmus_binary(fmu, tmp_path):
+    # pythonfmu 0.7's binary, at fmi2FreeInstance, sends still queued messages through the logger it has just deleted,
+    # and at exit decrements a count in its own freed PyState (cosim/fmu/slave.py says how). The second aborted the
+    # fresh-environment test in CI with "corrupted double-linked list"; valgrind reports both every time. The slave
+    # holds the constructor's messages and releases the state at exit: valgrind then finds no error in the binary. The
+    # same script with the slave's two fixes undone shows both (the check finds what it looks for).
+    script = tmp_path / "instantiate_and_free.py"
+    script.write_text(VALGRIND_SCRIPT)
+    env = {**os.environ, "HCM_KERNEL": "python"}
+    variants = ("as built", "without the slave's fixes")
+    runs = [subprocess.Popen(["valgrind", "--undef-value-errors=no", "--error-limit=no",
+                              f"--log-file={tmp_path / f'valgrind{k}.log'}", sys.executable, str(script), str(fmu),
+                              variant], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            for k, variant in enumerate(variants)]
+    for k, run in enumerate(runs):
+        _out, err = run.communicate(timeout=300)
+        assert run.returncode == 0, (variants[k], err[-2000:])
+    fixed, unfixed = (_errors_in_binary((tmp_path / f"valgrind{k}.log").read_text()) for k in range(2))
+    assert fixed == []
+    assert any("finalizePythonInterpreter" in e and "free'd" in e for e in unfixed), unfixed
+    assert any("clearLogBuffer" in e and "fmi2FreeInstance" in e and "free'd" in e for e in unfixed), unfixed
 
 
 def test_fmu_block_from_scene_parameters(fmu, monkeypatch):

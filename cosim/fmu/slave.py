@@ -16,15 +16,33 @@ In the FMU this file is the top-level module ``slave`` beside ``resources/plant_
 ``cosim`` (the FMU carries only the plant).
 """
 
+import atexit
+import ctypes
 import json
 import os
 import sys
 
+import pythonfmu
 from pythonfmu import (Boolean, DefaultExperiment, Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer,
                        Real, String)
 from pythonfmu.enums import Fmi2Status
 
 OPTIONS_FILE = "gripper_fmu.json"
+
+PYTHONFMU_RELEASES_MODULE_DICT = (0, 6, 4) <= tuple(int(n) for n in pythonfmu.__version__.split(".")[:3]) < (0, 8)
+"""pythonfmu 0.6.4 to 0.7.x (still so in its source in July 2025) release, at every fmi2Instantiate, a reference to
+this module's ``__dict__`` that they only borrowed: ``findClass`` in ``PySlaveInstance.cpp`` calls
+``Py_DECREF(PyModule_GetDict(module))``. Each instance would leave the dict one reference short, and the importer
+would free it while it is still in use, at exit or in a garbage collection ("corrupted double-linked list"). Each
+instance takes that reference back (:func:`_take_back_module_dict`)."""
+
+
+def _take_back_module_dict():
+    """The reference to this module's globals that pythonfmu's fmi2Instantiate released (see
+    PYTHONFMU_RELEASES_MODULE_DICT). Taken also when the class is instantiated from Python (pythonfmu's builder): a
+    module's dict lives as long as the process anyway."""
+    if PYTHONFMU_RELEASES_MODULE_DICT:
+        ctypes.pythonapi.Py_IncRef(ctypes.py_object(globals()))
 
 
 def _import_plant(finger):
@@ -38,6 +56,65 @@ def _import_plant(finger):
     return gripper
 
 
+_RELEASES_AT_EXIT = {}
+"""The address of pythonfmu's ``finalizePythonInterpreter`` in each binary that instantiated this slave, by path."""
+
+
+def _release_pythonfmu_state_at_exit(resources):
+    """Have pythonfmu's state released before the process exits, as the library's own destructor means to.
+
+    pythonfmu 0.7's Linux binary keeps its ``PyState`` in a static ``std::shared_ptr`` that two exit handlers destroy:
+    the C++ static destructor first, then ``onLibraryUnload`` (``__attribute__((destructor))``), which assigns
+    ``nullptr`` to the already destroyed pointer and so decrements a count in freed memory. The first copy of the
+    binary in a process holds ``STB_GNU_UNIQUE`` symbols, so glibc does not unload it on the importer's ``dlclose``,
+    and the process does this at exit: valgrind reports the invalid access every time, and now and then it corrupts
+    glibc's free lists ("corrupted double-linked list", exit status -6). An ``atexit`` handler calls the binary's
+    exported ``finalizePythonInterpreter`` while the state is alive; both exit handlers then find a null pointer.
+
+    Only where the host is a Python program (``sys.orig_argv``: started from a command line, so pythonfmu did not
+    initialise Python itself and its worker thread has already ended) and on Linux. The binary is the importer's copy
+    beside ``resources``; its function's address is taken now, while the file is certain to exist, without holding
+    the library (a later copy is unloaded on ``dlclose``: then its own destructors ran in the right order)."""
+    if not (sys.platform.startswith("linux") and sys.orig_argv):
+        return
+    path = os.path.join(os.path.dirname(os.path.abspath(resources)), "binaries", "linux64",
+                        GripperPlant.__name__ + ".so")
+    if path in _RELEASES_AT_EXIT:
+        return
+    try:
+        binary = ctypes.CDLL(path, mode=os.RTLD_NOLOAD | os.RTLD_LAZY)
+    except OSError:                     # not loaded from there: nothing to release
+        return
+    try:
+        address = ctypes.cast(binary.finalizePythonInterpreter, ctypes.c_void_p).value
+    except AttributeError:              # not pythonfmu's binary
+        address = None
+    import _ctypes
+    _ctypes.dlclose(binary._handle)     # the reference CDLL took: the importer alone decides when it is unloaded
+    if address is None:
+        return
+    if not _RELEASES_AT_EXIT:
+        atexit.register(_release_pythonfmu_states)
+    _RELEASES_AT_EXIT[path] = address
+
+
+def _release_pythonfmu_states():
+    for address in _RELEASES_AT_EXIT.values():
+        if _still_loaded(address):
+            ctypes.CFUNCTYPE(None)(address)()
+
+
+def _still_loaded(address):
+    """Whether ``address`` is in an executable mapping of a GripperPlant binary now (/proc/self/maps)."""
+    with open("/proc/self/maps") as f:
+        for line in f:
+            fields = line.split(maxsplit=5)
+            low, high = (int(a, 16) for a in fields[0].split("-"))
+            if low <= address < high:
+                return "x" in fields[1] and len(fields) == 6 and GripperPlant.__name__ + ".so" in fields[5]
+    return False
+
+
 class GripperPlant(Fmi2Slave):
     """The gripper plant (two pneumatic chambers, four valves, bistable finger pair); SI units, gauge pressures."""
 
@@ -49,6 +126,9 @@ class GripperPlant(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
+        _take_back_module_dict()
+        if self.resources is not None:
+            _release_pythonfmu_state_at_exit(self.resources)
         with open(os.path.join(self.resources, OPTIONS_FILE)) as f:
             self.spec = json.load(f)
         self.plant = None
@@ -76,6 +156,7 @@ class GripperPlant(Fmi2Slave):
                 self.register_variable(Real(name, causality=Fmi2Causality.output,
                                             variability=Fmi2Variability.continuous, initial=Fmi2Initial.exact,
                                             getter=getter))
+        self._held_log = []
         try:
             self.gripper = _import_plant(self.spec["finger"])
         except ImportError as exc:
@@ -85,14 +166,34 @@ class GripperPlant(Fmi2Slave):
             return
         from plant_models import jit
         if jit.KERNEL != "compiled":
-            self.log(f"GripperPlant FMU: numba is not available ({jit.WHY_PYTHON}): the plant runs its plain-Python "
-                     f"kernel, correct but one to two orders slower; pip install "
-                     f"{' '.join(repr(r) for r in self.spec['requirements'] if r.startswith('numba'))}",
-                     Fmi2Status.warning)
+            self._log(f"GripperPlant FMU: numba is not available ({jit.WHY_PYTHON}): the plant runs its plain-Python "
+                      f"kernel, correct but one to two orders slower; pip install "
+                      f"{' '.join(repr(r) for r in self.spec['requirements'] if r.startswith('numba'))}",
+                      Fmi2Status.warning)
+
+    def _log(self, message, status):
+        """Log ``message``; from the constructor, at the instance's first fmi2SetupExperiment or
+        fmi2EnterInitializationMode instead (:meth:`_release_held_log`).
+
+        Why: pythonfmu 0.7's fmi2FreeInstance deletes the instance's logger before the instance, whose destructor
+        then sends the messages still queued through the deleted logger (a use after free that valgrind reports).
+        pythonfmu sends the queue after every FMI call but fmi2Instantiate, so only the constructor's messages can
+        still be queued then. The importer gets them at the same call as it would without the hold: the first one
+        after fmi2Instantiate (setting a parameter before fmi2SetupExperiment aside)."""
+        if self._held_log is not None:
+            self._held_log.append((message, status))
+        else:
+            self.log(message, status)
+
+    def _release_held_log(self):
+        if self._held_log:
+            for message, status in self._held_log:
+                self.log(message, status)
+        self._held_log = None
 
     def _fail(self, message):
         self._failure = message
-        self.log(message, Fmi2Status.error)
+        self._log(message, Fmi2Status.error)
 
     def _input_value(self, name):
         return self.pending[name]
@@ -107,9 +208,11 @@ class GripperPlant(Fmi2Slave):
             self.plant.set_input(name, value)
 
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        self._release_held_log()
         self.start_time = float(start_time)
 
     def enter_initialization_mode(self):
+        self._release_held_log()
         if self._failure:
             raise RuntimeError(self._failure)
 
