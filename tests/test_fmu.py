@@ -409,7 +409,8 @@ def test_importing_process_makes_no_invalid_access_in_pythonfmus_binary(fmu, tmp
     script.write_text(VALGRIND_SCRIPT)
     env = {**os.environ, "HCM_KERNEL": "python"}
     variants = ("as built", "without the slave's fixes")
-    runs = [subprocess.Popen(["valgrind", "--undef-value-errors=no", "--error-limit=no",
+    quick = ["--undef-value-errors=no", "--leak-check=no", "--num-callers=16", "--read-inline-info=no"]  # 20 % less
+    runs = [subprocess.Popen(["valgrind", *quick, "--error-limit=no",
                               f"--log-file={tmp_path / f'valgrind{k}.log'}", sys.executable, str(script), str(fmu),
                               variant], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
             for k, variant in enumerate(variants)]
