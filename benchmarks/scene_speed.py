@@ -117,7 +117,7 @@ def report_scene(m, baseline):
         estimate, share_cell = "no error estimate (the scene sets error_estimate = false)", "off in the scene"
     lines.append(f"  this run's breakdown (fastest): startup {fastest['startup_s']:.3f} s, simulate "
                  f"{fastest['simulate_s']:.3f} s, {estimate}, output {fastest['output_s']:.3f} s; simulation + "
-                 f"error estimate {inner:.3f} s = {sim / inner:.1f}x real time")
+                 f"error estimate, best of the runs, {inner:.3f} s = {sim / inner:.1f}x real time")
     row = (f"| {m['scene']} | {sim:.2f} | {best['baseline']:.2f} / {med['baseline']:.2f} | {best['this']:.2f} / "
            f"{med['this']:.2f} | {best['baseline'] / best['this']:.1f}x | {sim / best['this']:.2f}x | "
            f"{sim / inner:.1f}x | {share_cell} | {TARGETS.get(m['scene'], '-')} |")
