@@ -365,6 +365,29 @@ def test_instantiation_leaves_the_slave_module_dict_all_its_references(fmu, tmp_
     assert unseen_references() == before
 
 
+def test_the_exit_release_calls_only_a_binary_that_is_still_mapped(fmu, tmp_path):
+    # The slave's exit handler calls pythonfmu's finalizePythonInterpreter only at an address that is still in an
+    # executable mapping of a GripperPlant binary: a later copy of the binary is unloaded on dlclose (calling it then
+    # crashed `hcm verify` at exit with SIGSEGV).
+    import ctypes
+
+    from fmpy import extract
+    from fmpy.fmi2 import FMU2Slave
+
+    md = read_model_description(str(fmu))
+    s = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu), str(tmp_path / "unzipped")),
+                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName="mapped")
+    s.instantiate()
+    slave = sys.modules["slave"]
+    address = slave._RELEASES_AT_EXIT[os.path.join(str(tmp_path / "unzipped"), "binaries", "linux64",
+                                                   "GripperPlant.so")]
+    assert slave._still_loaded(address)
+    s.freeInstance()
+    libc_function = ctypes.cast(ctypes.CDLL(None).printf, ctypes.c_void_p).value
+    assert not slave._still_loaded(libc_function)     # mapped, but not the FMU's binary
+    assert not slave._still_loaded(16)                # not mapped at all
+
+
 VALGRIND_SCRIPT = textwrap.dedent("""
     import sys, tempfile
     from fmpy import extract, read_model_description

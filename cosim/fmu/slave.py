@@ -105,13 +105,18 @@ def _release_pythonfmu_states():
 
 
 def _still_loaded(address):
-    """Whether ``address`` is in an executable mapping of a GripperPlant binary now (/proc/self/maps)."""
-    with open("/proc/self/maps") as f:
-        for line in f:
-            fields = line.split(maxsplit=5)
-            low, high = (int(a, 16) for a in fields[0].split("-"))
-            if low <= address < high:
-                return "x" in fields[1] and len(fields) == 6 and GripperPlant.__name__ + ".so" in fields[5]
+    """Whether ``address`` is in an executable mapping of a GripperPlant binary now (/proc/self/maps; False where
+    that cannot be read: then nothing is called)."""
+    try:
+        with open("/proc/self/maps") as f:
+            maps = f.read().splitlines()
+    except OSError:
+        return False
+    for line in maps:
+        fields = line.split(maxsplit=5)
+        low, high = (int(a, 16) for a in fields[0].split("-"))
+        if low <= address < high:
+            return "x" in fields[1] and len(fields) == 6 and GripperPlant.__name__ + ".so" in fields[5]
     return False
 
 
