@@ -32,8 +32,8 @@ OPTIONS_FILE = "gripper_fmu.json"
 PYTHONFMU_RELEASES_MODULE_DICT = (0, 6, 4) <= tuple(int(n) for n in pythonfmu.__version__.split(".")[:3]) < (0, 8)
 """pythonfmu 0.6.4 to 0.7.x (still so in its source in July 2025) release, at every fmi2Instantiate, a reference to
 this module's ``__dict__`` that they only borrowed: ``findClass`` in ``PySlaveInstance.cpp`` calls
-``Py_DECREF(PyModule_GetDict(module))``. Each instance would leave the dict one reference short, and the importer
-would free it while it is still in use, at exit or in a garbage collection ("corrupted double-linked list"). Each
+``Py_DECREF(PyModule_GetDict(module))``. Each instance would leave the dict one reference short, and with enough of
+them the importer would free it while it is still in use (counted in tests/test_fmu.py, not seen to crash). Each
 instance takes that reference back (:func:`_take_back_module_dict`)."""
 
 
