@@ -331,6 +331,17 @@ def test_fmu_runs_in_a_fresh_environment_after_the_documented_install(fmu, direc
     assert errors and "No module named 'pymunk'" in errors[0] and "'pymunk>=6.6,<8'" in errors[0], third["log"]
 
 
+def _fmpy_slave(fmu, unzipdir, instance_name):
+    """An instantiated fmpy FMU2Slave of ``fmu``, unzipped into ``unzipdir`` (the default callbacks)."""
+    from fmpy.fmi2 import FMU2Slave
+
+    md = read_model_description(str(fmu))
+    s = FMU2Slave(guid=md.guid, unzipDirectory=str(unzipdir), modelIdentifier=md.coSimulation.modelIdentifier,
+                  instanceName=instance_name)
+    s.instantiate()
+    return s
+
+
 def test_instantiation_leaves_the_slave_module_dict_all_its_references(fmu, tmp_path):
     # pythonfmu's fmi2Instantiate releases a reference to the slave module's __dict__ that it only borrowed; each
     # instance takes it back (cosim/fmu/slave.py). Otherwise the importer frees the dict while it is still in use, at
@@ -341,17 +352,12 @@ def test_instantiation_leaves_the_slave_module_dict_all_its_references(fmu, tmp_
     import gc
 
     from fmpy import extract
-    from fmpy.fmi2 import FMU2Slave
 
-    md = read_model_description(str(fmu))
     unzipdir = extract(str(fmu), str(tmp_path / "unzipped"))
 
     def instantiate(n):
         for k in range(n):
-            s = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier=md.coSimulation.modelIdentifier,
-                          instanceName=f"references{k}")
-            s.instantiate()
-            s.freeInstance()
+            _fmpy_slave(fmu, unzipdir, f"references{k}").freeInstance()
 
     def unseen_references():
         held = [sys.modules["slave"].__dict__]     # in a list, a reference the collector sees
@@ -372,12 +378,8 @@ def test_the_exit_release_calls_only_a_binary_that_is_still_mapped(fmu, tmp_path
     import ctypes
 
     from fmpy import extract
-    from fmpy.fmi2 import FMU2Slave
 
-    md = read_model_description(str(fmu))
-    s = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu), str(tmp_path / "unzipped")),
-                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName="mapped")
-    s.instantiate()
+    s = _fmpy_slave(fmu, extract(str(fmu), str(tmp_path / "unzipped")), "mapped")
     slave = sys.modules["slave"]
     address = slave._RELEASES_AT_EXIT[os.path.join(str(tmp_path / "unzipped"), "binaries", "linux64",
                                                    "GripperPlant.so")]

@@ -20,6 +20,7 @@ import atexit
 import ctypes
 import json
 import os
+import re
 import sys
 
 import pythonfmu
@@ -29,7 +30,8 @@ from pythonfmu.enums import Fmi2Status
 
 OPTIONS_FILE = "gripper_fmu.json"
 
-PYTHONFMU_RELEASES_MODULE_DICT = (0, 6, 4) <= tuple(int(n) for n in pythonfmu.__version__.split(".")[:3]) < (0, 8)
+_PYTHONFMU = re.match(r"(\d+)\.(\d+)\.(\d+)", pythonfmu.__version__)   # also 0.7.1rc1; int() of "1rc1" would fail
+PYTHONFMU_RELEASES_MODULE_DICT = bool(_PYTHONFMU) and (0, 6, 4) <= tuple(map(int, _PYTHONFMU.groups())) < (0, 8)
 """pythonfmu 0.6.4 to 0.7.x (still so in its source in July 2025) release, at every fmi2Instantiate, a reference to
 this module's ``__dict__`` that they only borrowed: ``findClass`` in ``PySlaveInstance.cpp`` calls
 ``Py_DECREF(PyModule_GetDict(module))``. Each instance would leave the dict one reference short, and with enough of
