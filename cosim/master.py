@@ -10,12 +10,12 @@
 
 Time. The master counts integer ticks of an exact grid: the communication step and every sample period and offset
 are read as exact decimal fractions and the grid tick is their greatest common divisor, so every sample instant is a
-grid point. Communication point n is ``t0 + n * tick``, computed from n, never by summing steps, so time does not
-drift. The master steps by ``step`` and shortens a step to land on the next sample instant, or on a block's
-breakpoint (a time its outputs jump, such as a scheduled command), when one falls inside it (event scheduling on the
-common grid): what changes at t then acts from t on. A block without a sample time steps at every communication point; a sampled
-block only at its instants ``t0 + offset + k * period``, with ``do_step(t, period)``: it reads its inputs at the
-instant and its outputs hold until the next one.
+grid point. Communication point n is the exact ``t0 + n * tick`` rounded once to a double, computed from n, never by
+summing steps, so time does not drift. The master steps by ``step`` and shortens a step to land on the next sample
+instant, or on a block's breakpoint (a time its outputs jump, such as a scheduled command), when one falls inside it
+(event scheduling on the common grid): what changes at t then acts from t on. A block without a sample time steps at
+every communication point; a sampled block only at its instants ``t0 + offset + k * period``, with
+``do_step(t, period)``: it reads its inputs at the instant and its outputs hold until the next one.
 
 Order. Gauss-Seidel (default): blocks step one after another in an order given by the connections (a block after
 the blocks it reads, cycles broken at the first-added block that reads nothing directly through), each reading the
@@ -304,6 +304,10 @@ class Master:
         self.tick = tick
         self.tick_s = float(tick)
         self.t0 = float(s.start_time)
+        # time_at(n) = (a + n b) / c: the exact start + n tick over a common denominator, one correctly rounded
+        # division of Python integers
+        c = start.denominator * tick.denominator
+        self._time_terms = (start.numerator * tick.denominator, tick.numerator * start.denominator, c)
         self.n_stop = None if s.stop_time is None else int(span / tick)
         self.step_ticks = int(exact(s.step) / tick)
         self.breakpoint_ticks = [int((t - start) / tick) for t in breakpoints]
@@ -314,8 +318,11 @@ class Master:
                 self.sampling[b.name] = (int(period / tick), int(offset / tick))
 
     def time_at(self, n):
-        """Communication point n, s."""
-        return self.t0 + n * self.tick_s
+        """Communication point n, s: the exact time start + n tick, rounded once to the nearest double (so a command
+        stamped 0.3 s finds the master at exactly 0.3, and a twin forming the grid as float(k * step) finds the
+        same points)."""
+        a, b, c = self._time_terms
+        return (a + n * b) / c
 
     def _due(self, name, n):
         period, offset = self.sampling[name]

@@ -70,3 +70,17 @@ def test_the_twins_grid_is_the_masters_exact_times_rounded_once(step, stop):
         assert grid[k] == float(a * k)
     if n < 20000:
         assert grid.tolist() == [float(a * k) for k in range(n + 1)]
+
+
+def test_the_twin_started_beside_the_run_is_the_one_used(demo, monkeypatch):
+    # schedule_twin starts the replay before the run, on the grid the master will step; it is used only when its
+    # communication points are the run's, bit for bit. If the two grids differed by an ulp the twin would be run a
+    # second time after the run, serially, and the estimate would cost the run a whole replay.
+    from cosim import error_estimate as ee
+
+    runs = []
+    run = ee.ReplayTwin.run
+    monkeypatch.setattr(ee.ReplayTwin, "run", lambda self: runs.append(self) or run(self))
+    result = run_scene(demo, progress=False)
+    assert len(runs) == 1
+    assert runs[0].times.tolist() == result.time.tolist()

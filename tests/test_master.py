@@ -6,6 +6,7 @@ communication step for a feedback loop closed through the master.
 """
 
 import logging
+from fractions import Fraction
 
 import numpy as np
 import pytest
@@ -161,12 +162,13 @@ def test_closed_loop_converges_at_first_order_and_gauss_seidel_beats_jacobi(osci
 
 
 def test_communication_points_do_not_drift(oscillator_fmu):
-    # 1e-4 summed 10^4 times is 0.9999999999999062; point n is t0 + n * tick, so the last one is 1.0 exactly.
+    # 1e-4 summed 10^4 times is 0.9999999999999062; point n is the exact n / 10^4 s rounded once, so the last one is
+    # 1.0 exactly and each is the double nearest its time (n * 1e-4 in floating point misses 3241 of them).
     settings = MasterSettings(step=1e-4, stop_time=1.0, record=("osc.position",))
     r = Master(step_force_diagram(oscillator_fmu), settings).run()
     assert len(r.time) == 10_001
     assert r.time[-1] == 1.0
-    assert np.array_equal(r.time, np.arange(10_001) * 1e-4)
+    assert r.time.tolist() == [float(Fraction(n, 10_000)) for n in range(10_001)]
 
 
 def test_sample_times_are_hit_exactly_on_the_common_grid(oscillator_fmu):
@@ -181,8 +183,8 @@ def test_sample_times_are_hit_exactly_on_the_common_grid(oscillator_fmu):
     times = [t for t, _ in sampler.calls]
     np.testing.assert_allclose(times, 5e-4 + 1e-3 * np.arange(20), rtol=0, atol=1e-17)
     assert all(h == 1e-3 for _, h in sampler.calls)
-    grid = np.round(r.time / 1e-4)
-    np.testing.assert_allclose(r.time, grid * 1e-4, rtol=0, atol=1e-18)    # every point on the 0.1 ms grid
+    grid = np.round(r.time / 1e-4).astype(int)
+    assert r.time.tolist() == [float(Fraction(int(k), 10_000)) for k in grid]  # every point on the 0.1 ms grid
     assert max(np.diff(r.time)) <= 3e-4 + 1e-15
     at_samples = np.isin(np.round(r.time * 1e4).astype(int), np.round((np.array(times)) * 1e4).astype(int))
     held = r["sampler.held"][at_samples]
