@@ -73,7 +73,7 @@ def cache_is_warm():
         return True
     if ROUTE == "native":
         try:
-            return any(n.endswith(".json") for n in os.listdir(native_dir()))
+            return any(native.is_kernel_record(n) for n in os.listdir(native_dir()))
         except OSError:
             return False
     digest = kernel_sources_digest()
@@ -90,15 +90,24 @@ def cache_is_warm():
 
 def kernel_sources_digest():
     """SHA-256 (hex, 20 digits) of every source file of this package that defines kernels, and of the native
-    route's wrapper writer."""
-    h = hashlib.sha256()
-    for name in sorted(os.listdir(_PACKAGE_DIR)):
-        if name.endswith(".py"):
+    route's wrapper writer. Read again only when a file's size or modification time changed (a start-up asks
+    several times)."""
+    names = sorted(n for n in os.listdir(_PACKAGE_DIR) if n.endswith(".py"))
+    stats = [os.stat(os.path.join(_PACKAGE_DIR, n)) for n in names]
+    stamp = (_PACKAGE_DIR, tuple((n, st.st_size, st.st_mtime_ns) for n, st in zip(names, stats)))
+    if _DIGESTS.get(stamp) is None:
+        h = hashlib.sha256()
+        for name in names:
             with open(os.path.join(_PACKAGE_DIR, name), "rb") as f:
                 text = f.read()
             if b"@kernel" in text or name == "native.py":     # native.py writes the wrappers
                 h.update(name.encode() + b"\0" + text)
-    return h.hexdigest()[:20]
+        _DIGESTS.clear()
+        _DIGESTS[stamp] = h.hexdigest()[:20]
+    return _DIGESTS[stamp]
+
+
+_DIGESTS = {}
 
 
 def _install_locator():

@@ -1,4 +1,4 @@
-"""The compiled kernels run without numba's run-time: numba compiles each once, llvmlite loads the machine code after.
+"""The compiled kernels run without numba's run-time: numba compiles each once, the machine code is loaded after.
 
 Why. Importing numba, setting up its compiler context on the first call (``refresh``: every typing and lowering
 registry) and tearing it down at exit cost about 0.9 s per process, for a plant that then runs 0.6 s of the demo in
@@ -6,15 +6,17 @@ registry) and tearing it down at exit cost about 0.9 s per process, for a plant 
 
 How. A kernel's first call with a new signature (the types of its arguments, as numba would type them) compiles a
 C-callable wrapper with ``numba.cfunc``: it rebuilds each array from a pointer and its shape, calls the kernel's
-njit dispatcher (which numba compiles and inlines as always) and writes the results to a buffer. The wrapper's machine
-code, one object file holding the kernel and everything it calls, is saved in ``native_dir()`` inside a JSON record
-with its signature, results and entry symbol. Every later call in this process, and every call in a later process, loads that
-object with llvmlite's MCJIT (numba's own dependency: ``numba._helperlib`` and the NRT supply the few C helpers the
-code refers to) and calls it through ctypes, which releases the GIL like ``nogil=True``. numba itself is imported
-only to compile, and for an argument the wrapper does not take (``Fallback``): then the kernel's njit dispatcher runs.
+njit dispatcher (which numba compiles and inlines as always) and writes the results to a buffer. The wrapper's
+machine code, one object file holding the kernel and everything it calls, is saved in ``native_dir()`` inside a JSON
+record with its signature, results and entry symbol. Every later call in this process, and every call in a later
+process, loads that object (:func:`loader`: ``plant_models.elf`` on x86-64 Linux, which needs no LLVM, else
+llvmlite's MCJIT; ``numba._helperlib`` and the NRT supply the few C helpers the code refers to) and calls it through
+ctypes, which releases the GIL like ``nogil=True``. numba itself is imported only to compile, and for an argument
+the wrapper does not take (``Fallback``): then the kernel's njit dispatcher runs.
 
 The key. An object file is reused only by the same kernel sources (``jit.kernel_sources_digest``), the same numba and
-llvmlite versions and the same CPU (triple, name and features): what numba's own cache checks.
+llvmlite versions and the same CPU (triple, name and features): what numba's own cache checks. LLVM's description of
+the CPU is kept per host in the version's folder, so that a process that loads without LLVM need not import it.
 """
 
 import base64
@@ -171,13 +173,50 @@ def native_dir(cache_root, digest):
 
 
 def _machine():
-    """What an object file is valid for besides the sources: this CPU and these numba and llvmlite versions."""
+    """What an object file is valid for besides the sources: this CPU and these numba and llvmlite versions. LLVM's
+    answer, kept per host fingerprint (:func:`_host`) in ``folder``'s ``machine-*.json`` where there is one: asking
+    LLVM means importing llvmlite.binding (0.05 s)."""
     import llvmlite
     import llvmlite.binding as ll
 
     return {"triple": ll.get_process_triple(), "cpu": ll.get_host_cpu_name(),
             "features": ll.get_host_cpu_features().flatten(), "llvmlite": llvmlite.__version__,
             "numba": _numba_version(), "python": sys.version.split()[0]}
+
+
+def _host():
+    """A fingerprint of what :func:`_machine` depends on, read without LLVM: the first CPU's identification and flags
+    in /proc/cpuinfo (LLVM reads the same CPUID), the architecture and the Python, numba and llvmlite versions.
+    None where /proc/cpuinfo cannot be read: then LLVM is asked every time."""
+    import platform
+
+    try:
+        with open("/proc/cpuinfo") as f:
+            first = f.read().split("\n\n", 1)[0]
+    except OSError:
+        return None
+    keep = ("vendor_id", "cpu family", "model", "model name", "stepping", "flags")
+    cpu = [line.split(":", 1)[1].strip() for line in first.splitlines() if line.split(":", 1)[0].strip() in keep]
+    key = [cpu, platform.machine(), sys.version, _numba_version(), _package_version("llvmlite")]
+    return hashlib.sha256(json.dumps(key).encode()).hexdigest()[:20]
+
+
+def _machine_of_host(folder):
+    """:func:`_machine`, read from ``folder/machine-<host>.json`` when that host's answer was kept, else asked and
+    kept."""
+    host = _host()
+    if host is None:
+        return _machine()
+    path = os.path.join(folder, f"{_MACHINE_RECORD}-{host}.json")
+    record = _read_record(path, "triple")
+    if record is None:
+        record = _machine()
+        try:
+            os.makedirs(folder, exist_ok=True)
+            _write_atomically(path, json.dumps(record).encode())
+        except OSError:                      # a read-only cache: ask again next time
+            pass
+    return record
 
 
 def _numba_folder():
@@ -188,13 +227,26 @@ def _numba_folder():
 
 
 def _numba_version():
-    """numba's installed version, from its dist-info folder's name (importlib.metadata costs 0.03 s to import)."""
+    """numba's installed version (importlib.metadata costs 0.03 s to import)."""
+    return _package_version("numba")
+
+
+def _package_version(name):
+    """The installed version of the package ``name`` beside numba, from its dist-info folder's name."""
     site = os.path.dirname(_numba_folder())
-    names = [n for n in os.listdir(site) if n.startswith("numba-") and n.endswith((".dist-info", ".egg-info"))]
+    names = [n for n in os.listdir(site) if n.startswith(f"{name}-") and n.endswith((".dist-info", ".egg-info"))]
     if len(names) == 1:
         return names[0].removesuffix(".dist-info").removesuffix(".egg-info").split("-")[1]
     from importlib.metadata import version
-    return version("numba")
+    return version(name)
+
+
+_MACHINE_RECORD = "machine"
+
+
+def is_kernel_record(name):
+    """Whether the file ``name`` in a version's folder is a kernel's record (not a host's machine record)."""
+    return name.endswith(".json") and not name.startswith(_MACHINE_RECORD + "-")
 
 
 def _stem(name, codes, machine):
@@ -202,23 +254,41 @@ def _stem(name, codes, machine):
     return f"{name}-{h}"
 
 
+LOADERS = ("elf", "llvmlite")
+"""How an object file is loaded (``HCM_NATIVE_LOADER``): ``elf`` (default on x86-64 Linux) places it with
+``plant_models.elf``, without LLVM, and hands an object it does not take to ``llvmlite``, MCJIT (everywhere else)."""
+
+
+def loader():
+    """The loader ``HCM_NATIVE_LOADER`` asks for (default ``elf``), ``llvmlite`` where ``elf`` cannot apply."""
+    import platform
+
+    asked = os.environ.get("HCM_NATIVE_LOADER", "elf")
+    if asked not in LOADERS:
+        raise ValueError(f"HCM_NATIVE_LOADER = {asked!r} is not allowed: one of {', '.join(LOADERS)}")
+    if asked == "elf" and not (sys.platform.startswith("linux") and platform.machine() == "x86_64"):
+        return "llvmlite"
+    return asked
+
+
 class Library:
-    """The object files of one cache folder: loaded into llvmlite on demand, compiled with numba when missing."""
+    """The object files of one cache folder: loaded on demand (:func:`loader`), compiled with numba when missing."""
 
     def __init__(self, folder):
         self.folder = folder
         self._machine = None
         self._engines = []            # kept alive: the loaded code lives in them
         self._lock = threading.Lock()
+        self.loaded_by = []           # the loader of each object loaded, in order ("elf", "llvmlite")
 
     def entry(self, kernel, codes):
         """The loaded Entry of ``kernel`` for ``codes``: from its record, compiled first if there is none (or one
         that does not load). Raises Fallback when the kernel's results at this signature are not scalars."""
         with self._lock:
             if self._machine is None:
-                self._machine = _machine()
+                self._machine = _machine_of_host(self.folder)
             path = os.path.join(self.folder, _stem(kernel.qualified_name, codes, self._machine) + ".json")
-            record = _read_record(path)
+            record = _read_record(path, "returns")
             for attempt in (1, 2):
                 if record is None:
                     record = _compile(kernel, codes, path)
@@ -234,6 +304,19 @@ class Library:
             return Entry(address, codes, tuple(record["returns"]), record["tuple"])
 
     def _load(self, obj, symbol):
+        if loader() == "elf":
+            from plant_models import elf
+
+            try:
+                address = elf.load(obj, _resolve).get(symbol)
+            except elf.Unsupported:
+                address = None
+            if address is not None:
+                self.loaded_by.append("elf")
+                return address
+        return self._load_with_llvmlite(obj, symbol)
+
+    def _load_with_llvmlite(self, obj, symbol):
         import llvmlite.binding as ll
 
         _runtime()
@@ -247,18 +330,20 @@ class Library:
         if not address:
             raise RuntimeError(f"{symbol} is missing from its object file")
         self._engines.append(engine)
+        self.loaded_by.append("llvmlite")
         return address
 
 
-def _read_record(path):
-    """The record at ``path`` (its signature, results, entry symbol and object code), or None if it is missing or
-    does not parse. One file, replaced whole: a reader never pairs one compile's symbol with another's object."""
+def _read_record(path, key):
+    """The record at ``path`` (a kernel's: its signature, results, entry symbol and object code; or a host's
+    machine), or None if it is missing, does not parse or lacks ``key``. One file, replaced whole: a reader never
+    pairs one compile's symbol with another's object."""
     try:
         with open(path) as f:
             record = json.load(f)
     except (OSError, ValueError):
         return None
-    return record if isinstance(record, dict) and "returns" in record else None
+    return record if isinstance(record, dict) and key in record else None
 
 
 def _write_atomically(path, data):
@@ -366,34 +451,67 @@ def _compile(kernel, codes, path):
 # --- the run-time the loaded code calls: numba's C helpers, without numba --------------------------------------
 
 _RUNTIME = []
+_SYMBOLS = {}
 
 
-def _runtime():
-    """Register with llvmlite the symbols numba's generated code refers to (as numba does at its own start): its C
-    helpers (``numba._helperlib``, ``numba._dynfunc``), the NRT's allocator (``_nrt_python``, set to CPython's raw
-    allocator), None and the built-in exceptions. The extension modules are loaded from numba's folder without
-    importing the numba package; a later ``import numba`` finds and reuses them."""
-    if _RUNTIME:
-        return
+def _runtime_symbols():
+    """{name: address} of the symbols numba's generated code refers to beyond the process's own (as numba registers
+    them at its start): its C helpers (``numba._helperlib``, ``numba._dynfunc``), the NRT's allocator
+    (``_nrt_python``, set to CPython's raw allocator), None and the built-in exceptions (their objects, not the C
+    variables pointing to them). The extension modules are loaded from numba's folder without importing the numba
+    package; a later ``import numba`` finds and reuses them."""
+    if _SYMBOLS:
+        return _SYMBOLS
     import builtins
-
-    import llvmlite.binding as ll
 
     helperlib = _extension("numba._helperlib")
     dynfunc = _extension("numba._dynfunc")
     nrt = _extension("numba.core.runtime._nrt_python")
     nrt.memsys_use_cpython_allocator()
-    ll.initialize_native_target()
-    ll.initialize_native_asmprinter()
-    ll.add_symbol("_Py_NoneStruct", id(None))
+    symbols = {"_Py_NoneStruct": id(None)}
     for helpers in (helperlib.c_helpers, dynfunc.c_helpers):
         for name, address in helpers.items():
-            ll.add_symbol("numba_" + name, address)
+            symbols["numba_" + name] = address
     for obj in builtins.__dict__.values():
         if isinstance(obj, type) and issubclass(obj, BaseException):
-            ll.add_symbol(f"PyExc_{obj.__name__}", id(obj))
+            symbols[f"PyExc_{obj.__name__}"] = id(obj)
     for name, address in nrt.c_helpers.items():
-        ll.add_symbol(name if name.startswith("_") else "NRT_" + name, address)
+        symbols[name if name.startswith("_") else "NRT_" + name] = address
+    _SYMBOLS.update(symbols)
+    return _SYMBOLS
+
+
+def _resolve(name):
+    """The address of a symbol a loaded object uses: numba's run-time's (:func:`_runtime_symbols`) first, as MCJIT
+    looks up the symbols registered with it before the process's; then the process's (libc, libm, the C API)."""
+    address = _runtime_symbols().get(name)
+    if address is None:
+        try:
+            address = ctypes.cast(_process()[name], ctypes.c_void_p).value
+        except AttributeError:
+            return None
+    return address
+
+
+def _process():
+    if not _PROCESS:
+        _PROCESS.append(ctypes.CDLL(None))
+    return _PROCESS[0]
+
+
+_PROCESS = []
+
+
+def _runtime():
+    """Register :func:`_runtime_symbols` with llvmlite, for MCJIT."""
+    if _RUNTIME:
+        return
+    import llvmlite.binding as ll
+
+    ll.initialize_native_target()
+    ll.initialize_native_asmprinter()
+    for name, address in _runtime_symbols().items():
+        ll.add_symbol(name, address)
     _RUNTIME.append(True)
 
 

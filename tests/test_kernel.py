@@ -116,17 +116,21 @@ def test_defining_the_kernels_neither_compiles_nor_imports_numba(tmp_path):
 
 
 def test_a_plant_run_imports_neither_numba_scipy_linalg_nor_matplotlib():
-    # A scene builds and imports only what it uses: the compiled plant, once compiled, needs numpy and llvmlite, not
-    # numba (plant_models/native.py), scipy.linalg or scipy.integrate (the scipy method only), and the run without
-    # a plot never imports matplotlib. The first run compiles the kernels if this machine has not yet.
+    # A scene builds and imports only what it uses: the compiled plant, once compiled, needs numpy (and llvmlite
+    # where the bench's own ELF loader does not apply), not numba (plant_models/native.py), scipy.linalg or
+    # scipy.integrate (the scipy method only), and the run without a plot never imports matplotlib. The first run
+    # compiles the kernels if this machine has not yet.
+    from plant_models import native
+
+    unused = ("numba", "scipy.linalg", "scipy.integrate", "matplotlib")
+    unused += ("llvmlite.binding",) if jit.ROUTE == "native" and native.loader() == "elf" else ()
     code = ("import sys\n"
             "from cosim.commands.run import main\n"
             "from cosim.cli import build_parser\n"
             "args = build_parser('run').parse_args(['run', sys.argv[1], '--out', sys.argv[2], '--no-plot',"
             " '--no-progress'])\n"
             "assert main(args) == 0\n"
-            "print('imported:', *(m for m in ('numba', 'scipy.linalg', 'scipy.integrate', 'matplotlib')"
-            " if m in sys.modules))\n")
+            f"print('imported:', *(m for m in {unused!r} if m in sys.modules))\n")
     with tempfile.TemporaryDirectory() as tmp:
         for run in ("first", "second"):
             done = subprocess.run([sys.executable, "-c", code, str(ROOT / "scenes" / "pneumatic_snap.toml"),

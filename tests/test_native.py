@@ -12,7 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from plant_models import jit, stepper, valve
+from plant_models import elf, jit, stepper, valve
+from plant_models import native as native_module
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -26,28 +27,35 @@ from tests.plant_helpers import demo_trace
 assert jit.ROUTE == sys.argv[1], jit.ROUTE
 states, outputs, events, stats = demo_trace("esdirk3")
 np.save(sys.argv[2], np.hstack([states, outputs]))
-print('numba' in sys.modules)
+loaders = sorted({name for lib in jit._LIBRARIES.values() for name in lib.loaded_by})
+print(",".join(loaders) or "-", 'llvmlite.binding' in sys.modules, 'numba' in sys.modules)
 """
 
 
-def _trace(route, path, cache=None):
-    env = dict(os.environ, HCM_KERNEL={"native": "compiled"}.get(route, route), PYTHONPATH=str(ROOT))
-    if cache is not None:
-        env["HCM_CACHE_DIR"] = str(cache)
+def _trace(route, path, loader="elf"):
+    """(states and outputs of the demo, the loaders of its objects, llvmlite imported, numba imported)."""
+    env = dict(os.environ, HCM_KERNEL={"native": "compiled"}.get(route, route), PYTHONPATH=str(ROOT),
+               HCM_NATIVE_LOADER=loader)
     done = subprocess.run([sys.executable, "-c", TRACE, route, str(path)], capture_output=True, text=True,
                           env=env, cwd=str(ROOT), timeout=900)
     assert done.returncode == 0, done.stderr
-    return np.load(path), done.stdout.split()[-1] == "True"
+    loaders, llvmlite, numba = done.stdout.split()[-3:]
+    return np.load(path), loaders, llvmlite == "True", numba == "True"
 
 
 def test_the_native_route_runs_numbas_code_bit_for_bit(tmp_path):
-    # the same machine code, called through a C wrapper instead of numba's dispatcher: the demo's every state and
-    # output at every communication point are identical, and a process whose kernels are compiled never imports numba
-    by_numba, _ = _trace("numba", tmp_path / "numba.npy")
+    # the same machine code, called through a C wrapper instead of numba's dispatcher, and loaded by the bench's
+    # ELF loader or by llvmlite's MCJIT: the demo's every state and output at every communication point are
+    # identical; a process whose kernels are compiled never imports numba, and with the ELF loader not llvmlite
+    by_numba, *_ = _trace("numba", tmp_path / "numba.npy")
     _trace("native", tmp_path / "warm.npy")                  # compiles on a cold cache
-    native, imported = _trace("native", tmp_path / "native.npy")
+    by_mcjit, loaders, llvmlite, numba = _trace("native", tmp_path / "mcjit.npy", loader="llvmlite")
+    assert (loaders, llvmlite, numba) == ("llvmlite", True, False)
+    native, loaders, llvmlite, numba = _trace("native", tmp_path / "native.npy")
+    assert np.array_equal(by_mcjit, by_numba)
     assert np.array_equal(native, by_numba)
-    assert not imported
+    if native_module.loader() == "elf":
+        assert (loaders, llvmlite, numba) == ("elf", False, False)
 
 
 def _history():

@@ -1,0 +1,197 @@
+"""An x86-64 ELF relocatable object (numba's machine code for one kernel) loaded into this process without LLVM.
+
+Why. Loading a kernel's object file with llvmlite's MCJIT costs about 0.05 s per process before the first step:
+importing ``llvmlite.binding`` (its shared library and some 700 ctypes prototypes) and one JIT engine per object.
+The objects numba writes for the host are simple: the large code model, so every reference is an absolute 64-bit
+address (``R_X86_64_64``) or a 64-bit PC-relative one (``R_X86_64_PC64``); no GOT, no PLT, no thread-local data, no
+constructors; numba's environment pointers are common symbols. Placing their sections and patching those addresses
+is what a static linker does, in a few dozen lines.
+
+What is done. The object's allocated sections are copied into fresh anonymous memory (``mmap``), each at its
+alignment: the read-only and executable ones in one mapping, made read + execute after relocation (never writable and
+executable at once), the writable ones in another. Symbols the object defines are their section's address plus
+their value; the ones it does not define come from ``resolve(name)`` (the bench's map of numba's C helpers, then the
+process's own symbols: libc, libm, the Python C API), as MCJIT finds them. The unwind tables (``.eh_frame``) are not
+loaded: nothing unwinds through the kernels (numba returns errors as status codes), and MCJIT's registration of them
+only serves a debugger.
+
+What is refused. Anything else raises :class:`Unsupported` and the caller loads the object with llvmlite instead: a
+file that is not a 64-bit little-endian x86-64 relocatable object, REL (not RELA) relocations, other relocation
+types, thread-local symbols, constructors, an undefined symbol nobody defines. The memory is never unmapped:
+a loaded kernel lives as long as the process, as in MCJIT.
+"""
+
+import ctypes
+import mmap
+import struct
+
+_EHDR = struct.Struct("<16sHHIQQQIHHHHHH")
+_SHDR = struct.Struct("<IIQQQQIIQQ")
+_SYM = struct.Struct("<IBBHQQ")
+_RELA = struct.Struct("<QQq")
+
+ET_REL, EM_X86_64 = 1, 62
+SHT_SYMTAB, SHT_RELA, SHT_NOBITS, SHT_REL, SHT_X86_64_UNWIND = 2, 4, 8, 9, 0x70000001
+SHF_WRITE, SHF_ALLOC, SHF_TLS = 0x1, 0x2, 0x400
+SHN_UNDEF, SHN_LORESERVE, SHN_ABS, SHN_COMMON = 0, 0xFF00, 0xFFF1, 0xFFF2
+STT_SECTION, STT_TLS = 3, 6
+R_X86_64_NONE, R_X86_64_64, R_X86_64_PC32, R_X86_64_PLT32, R_X86_64_PC64 = 0, 1, 2, 4, 24
+_REFUSED_SECTIONS = (".init_array", ".fini_array", ".ctors", ".dtors", ".preinit_array")
+
+
+class Unsupported(Exception):
+    """The object uses something this loader does not do; load it with llvmlite instead."""
+
+
+class _Section:
+    def __init__(self, index, name, fields):
+        self.index, self.name = index, name
+        (_, self.type, self.flags, _, self.offset, self.size, self.link, self.info, align, self.entsize) = fields
+        self.align = max(align, 1)
+        self.address = None        # where it is placed, once it is
+
+
+def load(obj, resolve):
+    """Place ``obj`` (the bytes of an ELF relocatable object) in executable memory; returns the address of each
+    global symbol it defines, by name. ``resolve(name)``: the address of a symbol the object uses but does not
+    define, or None."""
+    sections = _sections(obj)
+    entries = _symbol_entries(obj, sections)
+    placed = [s for s in sections if _is_loaded(s)]
+    images = {False: bytearray(), True: bytearray()}          # by writable: the read-only+executable, the writable
+    for s in placed:
+        image = images[bool(s.flags & SHF_WRITE)]
+        s.offset_in_image = _append(image, s.align, bytes(s.size) if s.type == SHT_NOBITS
+                                    else obj[s.offset:s.offset + s.size])
+    commons = {k: _append(images[True], max(align, 1), bytes(size))        # zeroed, as a linker's .bss
+               for k, (_, _, shndx, align, size) in enumerate(entries) if shndx == SHN_COMMON}
+    maps = {w: _allocate(len(images[w])) for w in images}
+    for s in placed:
+        s.address = maps[bool(s.flags & SHF_WRITE)][1] + s.offset_in_image
+    symbols, defined = _symbols(entries, sections, resolve, {k: maps[True][1] + at for k, at in commons.items()})
+    for rela in sections:
+        if rela.type == SHT_REL and _is_loaded(sections[rela.info]):
+            raise Unsupported(f"REL relocations in {rela.name}")
+        if rela.type == SHT_RELA and _is_loaded(sections[rela.info]):
+            target = sections[rela.info]
+            _relocate(obj, rela, target, images[bool(target.flags & SHF_WRITE)], symbols)
+    for writable, (memory, address) in maps.items():
+        ctypes.memmove(address, bytes(images[writable]), len(images[writable]))
+    code_memory, code_address = maps[False]
+    _protect(code_address, len(code_memory), mmap.PROT_READ | mmap.PROT_EXEC)
+    _KEPT.extend(m for m, _ in maps.values())
+    return defined
+
+
+def _append(image, align, data):
+    """Append ``data`` to ``image`` at the next multiple of ``align``; returns where it starts."""
+    image.extend(bytes(-len(image) % align))
+    at = len(image)
+    image.extend(data)
+    return at
+
+
+_KEPT = []   # the mappings of every loaded object: never unmapped, as the code in them may be called at any time
+
+
+def _sections(obj):
+    if len(obj) < _EHDR.size or obj[:4] != b"\x7fELF":
+        raise Unsupported("not an ELF file")
+    ident, e_type, machine, _, _, _, shoff, _, _, _, _, shentsize, shnum, shstrndx = _EHDR.unpack_from(obj)
+    if ident[4] != 2 or ident[5] != 1 or e_type != ET_REL or machine != EM_X86_64:
+        raise Unsupported("not a 64-bit little-endian x86-64 relocatable object")
+    if shentsize != _SHDR.size or shnum == 0 or shstrndx >= shnum:
+        raise Unsupported("section headers of an unexpected form")
+    fields = [_SHDR.unpack_from(obj, shoff + k * shentsize) for k in range(shnum)]
+    names_at = fields[shstrndx][4]
+    sections = [_Section(k, _string(obj, names_at + f[0]), f) for k, f in enumerate(fields)]
+    for s in sections:
+        if s.flags & SHF_ALLOC and (s.flags & SHF_TLS or s.name.startswith(_REFUSED_SECTIONS)):
+            raise Unsupported(f"section {s.name}")
+    return sections
+
+
+def _is_loaded(s):
+    return bool(s.flags & SHF_ALLOC) and s.size > 0 and s.type != SHT_X86_64_UNWIND and s.name != ".eh_frame"
+
+
+def _string(obj, at):
+    return obj[at:obj.index(b"\0", at)].decode()
+
+
+def _symbol_entries(obj, sections):
+    """(name, info, section index, value, size) of every symbol table entry."""
+    table = next((s for s in sections if s.type == SHT_SYMTAB), None)
+    if table is None:
+        raise Unsupported("no symbol table")
+    names_at = sections[table.link].offset
+    entries = []
+    for k in range(table.size // _SYM.size):
+        st_name, info, _, shndx, value, size = _SYM.unpack_from(obj, table.offset + k * _SYM.size)
+        entries.append((_string(obj, names_at + st_name) if st_name else "", info, shndx, value, size))
+    return entries
+
+
+def _symbols(entries, sections, resolve, commons):
+    """(the address of every symbol table entry, {name: address} of the global symbols the object defines).
+    ``commons``: the addresses given to the common symbols, by entry."""
+    addresses, defined = [], {}
+    for k, (name, info, shndx, value, _) in enumerate(entries):
+        kind = info & 0xF
+        if kind == STT_TLS:
+            raise Unsupported(f"thread-local symbol {name!r}")
+        if shndx == SHN_UNDEF:
+            address = resolve(name) if name else 0
+            if address is None:
+                raise Unsupported(f"undefined symbol {name!r}")
+        elif shndx == SHN_COMMON:
+            address = commons[k]
+        elif shndx == SHN_ABS:
+            address = value
+        elif shndx >= SHN_LORESERVE:
+            raise Unsupported(f"symbol {name!r} in special section {shndx:#x}")
+        else:
+            base = sections[shndx].address
+            address = None if base is None else base + value      # None: in a section not loaded (.eh_frame)
+        if address is not None and shndx != SHN_UNDEF and info >> 4 != 0 and kind != STT_SECTION and name:
+            defined[name] = address
+        addresses.append(address)
+    return addresses, defined
+
+
+def _relocate(obj, rela, target, image, symbols):
+    at = target.offset_in_image
+    for k in range(rela.size // _RELA.size):
+        offset, info, addend = _RELA.unpack_from(obj, rela.offset + k * _RELA.size)
+        kind, symbol = info & 0xFFFFFFFF, info >> 32
+        if kind == R_X86_64_NONE:
+            continue
+        s = symbols[symbol]
+        if s is None:
+            raise Unsupported(f"a relocation in {target.name} against a section that is not loaded")
+        place = target.address + offset
+        if kind == R_X86_64_64:
+            struct.pack_into("<Q", image, at + offset, (s + addend) & 0xFFFFFFFFFFFFFFFF)
+        elif kind == R_X86_64_PC64:
+            struct.pack_into("<Q", image, at + offset, (s + addend - place) & 0xFFFFFFFFFFFFFFFF)
+        elif kind in (R_X86_64_PC32, R_X86_64_PLT32):
+            value = s + addend - place
+            if not -2 ** 31 <= value < 2 ** 31:
+                raise Unsupported(f"a 32-bit PC-relative relocation out of range in {target.name}")
+            struct.pack_into("<i", image, at + offset, value)
+        else:
+            raise Unsupported(f"relocation type {kind} in {target.name}")
+
+
+def _allocate(size):
+    """(an anonymous read-write mapping of at least ``size`` bytes, its address)."""
+    memory = mmap.mmap(-1, max(size, 1), flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS,
+                       prot=mmap.PROT_READ | mmap.PROT_WRITE)
+    return memory, ctypes.addressof(ctypes.c_char.from_buffer(memory))
+
+
+def _protect(address, size, prot):
+    libc = ctypes.CDLL(None, use_errno=True)
+    libc.mprotect.argtypes = (ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int)
+    if libc.mprotect(ctypes.c_void_p(address), ctypes.c_size_t(max(size, 1)), prot) != 0:
+        raise Unsupported(f"mprotect: {ctypes.get_errno()}")

@@ -1,0 +1,103 @@
+"""The ELF loader (plant_models/elf.py): numba's object files placed without LLVM, the same code as MCJIT runs, and
+everything it does not do handed to llvmlite."""
+
+import base64
+import json
+import os
+import struct
+
+import numpy as np
+import pytest
+
+from plant_models import elf, jit, native, valve
+
+pytestmark = pytest.mark.skipif(jit.ROUTE != "native" or native.loader() != "elf",
+                                reason="the ELF loader runs on x86-64 Linux with numba installed")
+
+CODES = ("float64:1", "float64:1", "i", "f")
+TIMES, VALUES = np.array([0.0, 0.1, 0.2, 0.35]), np.array([0.0, 1.0, 0.5, 0.0])
+
+
+def _record():
+    """The record of valve.command_at at CODES in this code's cache (compiled first if it is not there)."""
+    valve.command_at(TIMES, VALUES, 4, 0.2)
+    library = jit._library()
+    machine = native._machine_of_host(library.folder)
+    path = os.path.join(library.folder, native._stem(valve.command_at.qualified_name, CODES, machine) + ".json")
+    with open(path) as f:
+        return json.load(f)
+
+
+def _call(address):
+    entry = native.Entry(address, CODES, ("f",), False)
+    return [entry((TIMES, VALUES, 4, t)) for t in (-0.1, 0.05, 0.1, 0.27, 1.0)]
+
+
+def _mapping(address):
+    """The permissions ('r-xp', ...) of the mapping of this process that holds ``address``."""
+    with open("/proc/self/maps") as f:
+        for line in f:
+            span, perms = line.split()[:2]
+            lo, hi = (int(x, 16) for x in span.split("-"))
+            if lo <= address < hi:
+                return perms
+    return None
+
+
+def test_a_loaded_kernel_answers_as_its_python_function_from_memory_never_writable_and_executable():
+    record = _record()
+    symbols = elf.load(base64.b64decode(record["object"]), native._resolve)
+    address = symbols[record["symbol"]]
+    expected = [valve.command_at.py_func(TIMES, VALUES, 4, t) for t in (-0.1, 0.05, 0.1, 0.27, 1.0)]
+    assert _call(address) == expected
+    assert _mapping(address) == "r-xp"
+
+
+def _patched(obj, at, fmt, value):
+    data = bytearray(obj)
+    struct.pack_into(fmt, data, at, value)
+    return bytes(data)
+
+
+def _first_relocation(obj):
+    """The file offset of the first RELA entry against a loaded section."""
+    sections = elf._sections(obj)
+    rela = next(s for s in sections if s.type == elf.SHT_RELA and elf._is_loaded(sections[s.info]))
+    return rela.offset
+
+
+def test_what_the_loader_does_not_do_is_refused_not_guessed():
+    obj = base64.b64decode(_record()["object"])
+    machine_at, info_at = 18, _first_relocation(obj) + 8        # e_machine; the first RELA entry's r_info
+    info = struct.unpack_from("<Q", obj, info_at)[0]
+    cases = {
+        "not an ELF file": b"MZ" + obj[2:],
+        "not a 64-bit little-endian x86-64 relocatable object": _patched(obj, machine_at, "<H", 183),   # aarch64
+        "relocation type 9": _patched(obj, info_at, "<Q", (info >> 32 << 32) | 9),                      # GOTPCREL
+    }
+    for message, damaged in cases.items():
+        with pytest.raises(elf.Unsupported, match=message):
+            elf.load(damaged, native._resolve)
+    with pytest.raises(elf.Unsupported, match="undefined symbol"):
+        elf.load(obj, lambda name: None)
+
+
+def test_an_object_the_loader_refuses_is_loaded_by_llvmlite_with_the_same_answers(monkeypatch):
+    def refuse(obj, resolve):
+        raise elf.Unsupported("as if it used a relocation the loader does not know")
+
+    library = native.Library(jit._library().folder)
+    times = (-0.1, 0.05, 0.1, 0.27, 1.0)
+    expected = [library.entry(valve.command_at, CODES)((TIMES, VALUES, 4, t)) for t in times]
+    monkeypatch.setattr(elf, "load", refuse)
+    got = [library.entry(valve.command_at, CODES)((TIMES, VALUES, 4, t)) for t in times]
+    assert library.loaded_by == ["elf"] * len(times) + ["llvmlite"] * len(times)
+    assert got == expected
+
+
+def test_the_loader_is_chosen_by_HCM_NATIVE_LOADER_and_a_wrong_name_is_refused(monkeypatch):
+    monkeypatch.setenv("HCM_NATIVE_LOADER", "llvmlite")
+    assert native.loader() == "llvmlite"
+    monkeypatch.setenv("HCM_NATIVE_LOADER", "ld.so")
+    with pytest.raises(ValueError, match="HCM_NATIVE_LOADER = 'ld.so' is not allowed: one of elf, llvmlite"):
+        native.loader()
