@@ -18,7 +18,7 @@ only serves a debugger.
 What is refused. Anything else raises :class:`Unsupported` and the caller loads the object with llvmlite instead: a
 file that is not a 64-bit little-endian x86-64 relocatable object, REL (not RELA) relocations, other relocation
 types, thread-local symbols, constructors, an undefined symbol nobody defines. The memory is never unmapped:
-a loaded kernel lives as long as the process, as in MCJIT.
+a loaded kernel lives as long as the process (a daemon thread may run one while the interpreter exits).
 """
 
 import ctypes
@@ -65,21 +65,19 @@ def load(obj, resolve):
                                     else obj[s.offset:s.offset + s.size])
     commons = {k: _append(images[True], max(align, 1), bytes(size))        # zeroed, as a linker's .bss
                for k, (_, _, shndx, align, size) in enumerate(entries) if shndx == SHN_COMMON}
-    maps = {w: _allocate(len(images[w])) for w in images}
+    base = {w: _allocate(len(images[w])) for w in images}
     for s in placed:
-        s.address = maps[bool(s.flags & SHF_WRITE)][1] + s.offset_in_image
-    symbols, defined = _symbols(entries, sections, resolve, {k: maps[True][1] + at for k, at in commons.items()})
+        s.address = base[bool(s.flags & SHF_WRITE)] + s.offset_in_image
+    symbols, defined = _symbols(entries, sections, resolve, {k: base[True] + at for k, at in commons.items()})
     for rela in sections:
         if rela.type == SHT_REL and _is_loaded(sections[rela.info]):
             raise Unsupported(f"REL relocations in {rela.name}")
         if rela.type == SHT_RELA and _is_loaded(sections[rela.info]):
             target = sections[rela.info]
             _relocate(obj, rela, target, images[bool(target.flags & SHF_WRITE)], symbols)
-    for writable, (memory, address) in maps.items():
+    for writable, address in base.items():
         ctypes.memmove(address, bytes(images[writable]), len(images[writable]))
-    code_memory, code_address = maps[False]
-    _protect(code_address, len(code_memory), mmap.PROT_READ | mmap.PROT_EXEC)
-    _KEPT.extend(m for m, _ in maps.values())
+    _protect(base[False], len(images[False]), mmap.PROT_READ | mmap.PROT_EXEC)
     return defined
 
 
@@ -89,9 +87,6 @@ def _append(image, align, data):
     at = len(image)
     image.extend(data)
     return at
-
-
-_KEPT = []   # the mappings of every loaded object: never unmapped, as the code in them may be called at any time
 
 
 def _sections(obj):
@@ -184,14 +179,31 @@ def _relocate(obj, rela, target, image, symbols):
 
 
 def _allocate(size):
-    """(an anonymous read-write mapping of at least ``size`` bytes, its address)."""
-    memory = mmap.mmap(-1, max(size, 1), flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS,
-                       prot=mmap.PROT_READ | mmap.PROT_WRITE)
-    return memory, ctypes.addressof(ctypes.c_char.from_buffer(memory))
+    """The address of fresh anonymous read-write memory of at least ``size`` bytes, from libc's ``mmap``: never
+    unmapped (a Python ``mmap`` object would unmap it when collected, at the latest at the interpreter's exit,
+    while a daemon thread may still be running a kernel in it)."""
+    libc = _libc()
+    address = libc.mmap(None, max(size, 1), mmap.PROT_READ | mmap.PROT_WRITE, mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS,
+                        -1, 0)
+    if address in (None, ctypes.c_void_p(-1).value):
+        raise Unsupported(f"mmap: {ctypes.get_errno()}")
+    return address
 
 
 def _protect(address, size, prot):
-    libc = ctypes.CDLL(None, use_errno=True)
-    libc.mprotect.argtypes = (ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int)
-    if libc.mprotect(ctypes.c_void_p(address), ctypes.c_size_t(max(size, 1)), prot) != 0:
+    if _libc().mprotect(address, max(size, 1), prot) != 0:
         raise Unsupported(f"mprotect: {ctypes.get_errno()}")
+
+
+def _libc():
+    if not _LIBC:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.mmap.restype = ctypes.c_void_p
+        libc.mmap.argtypes = (ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int, ctypes.c_int, ctypes.c_int,
+                              ctypes.c_long)
+        libc.mprotect.argtypes = (ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int)
+        _LIBC.append(libc)
+    return _LIBC[0]
+
+
+_LIBC = []

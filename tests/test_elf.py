@@ -5,11 +5,16 @@ import base64
 import json
 import os
 import struct
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from plant_models import elf, jit, native, valve
+
+ROOT = Path(__file__).resolve().parents[1]
 
 pytestmark = pytest.mark.skipif(jit.ROUTE != "native" or native.loader() != "elf",
                                 reason="the ELF loader runs on x86-64 Linux with numba installed")
@@ -101,3 +106,28 @@ def test_the_loader_is_chosen_by_HCM_NATIVE_LOADER_and_a_wrong_name_is_refused(m
     monkeypatch.setenv("HCM_NATIVE_LOADER", "ld.so")
     with pytest.raises(ValueError, match="HCM_NATIVE_LOADER = 'ld.so' is not allowed: one of elf, llvmlite"):
         native.loader()
+
+
+EXIT_DURING_A_KERNEL = """
+import sys, time
+from dataclasses import replace
+from cosim.error_estimate import schedule_twin
+from cosim.scene import load_scene
+from plant_models import jit
+
+scene = load_scene(sys.argv[1])
+twin = schedule_twin(replace(scene, duration=3600.0))        # one kernel call of some seconds, in a daemon thread
+time.sleep(0.5)
+loaders = sorted({n for lib in jit._LIBRARIES.values() for n in lib.loaded_by})
+assert twin._thread.is_alive() and loaders == ["elf"], (twin._thread.is_alive(), loaders)
+"""
+
+
+def test_the_interpreter_exits_cleanly_while_a_daemon_thread_runs_a_loaded_kernel():
+    # The hour-long run stopped by Ctrl-C exits while the replay twin's thread is inside its one long kernel call.
+    # Code kept in a Python mmap object was unmapped when the interpreter's exit collected it, under that thread:
+    # SIGSEGV instead of the run's exit status. The loader's memory is never unmapped.
+    done = subprocess.run([sys.executable, "-c", EXIT_DURING_A_KERNEL, str(ROOT / "scenes" / "pneumatic_snap.toml")],
+                          capture_output=True, text=True, cwd=str(ROOT), env=dict(os.environ, PYTHONPATH=str(ROOT)),
+                          timeout=600)
+    assert done.returncode == 0, done.stderr
