@@ -54,15 +54,23 @@ class _Section:
 def load(obj, resolve):
     """Place ``obj`` (the bytes of an ELF relocatable object) in executable memory; returns the address of each
     global symbol it defines, by name. ``resolve(name)``: the address of a symbol the object uses but does not
-    define, or None."""
+    define, or None. A damaged object (a table that runs past its end, a name that is not text) is Unsupported."""
+    try:
+        return _load(obj, resolve)
+    except (struct.error, IndexError, ValueError) as exc:
+        raise Unsupported(f"a damaged object: {exc}") from exc
+
+
+def _load(obj, resolve):
     sections = _sections(obj)
     entries = _symbol_entries(obj, sections)
     placed = [s for s in sections if _is_loaded(s)]
     images = {False: bytearray(), True: bytearray()}          # by writable: the read-only+executable, the writable
     for s in placed:
-        image = images[bool(s.flags & SHF_WRITE)]
-        s.offset_in_image = _append(image, s.align, bytes(s.size) if s.type == SHT_NOBITS
-                                    else obj[s.offset:s.offset + s.size])
+        data = bytes(s.size) if s.type == SHT_NOBITS else obj[s.offset:s.offset + s.size]
+        if len(data) != s.size:
+            raise Unsupported(f"section {s.name} runs past the end of the object")
+        s.offset_in_image = _append(images[bool(s.flags & SHF_WRITE)], s.align, data)
     commons = {k: _append(images[True], max(align, 1), bytes(size))        # zeroed, as a linker's .bss
                for k, (_, _, shndx, align, size) in enumerate(entries) if shndx == SHN_COMMON}
     base = {w: _allocate(len(images[w])) for w in images}
@@ -161,6 +169,8 @@ def _relocate(obj, rela, target, image, symbols):
         kind, symbol = info & 0xFFFFFFFF, info >> 32
         if kind == R_X86_64_NONE:
             continue
+        if offset + (4 if kind in (R_X86_64_PC32, R_X86_64_PLT32) else 8) > target.size:
+            raise Unsupported(f"a relocation past the end of {target.name}")
         s = symbols[symbol]
         if s is None:
             raise Unsupported(f"a relocation in {target.name} against a section that is not loaded")

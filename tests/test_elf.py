@@ -79,6 +79,7 @@ def test_what_the_loader_does_not_do_is_refused_not_guessed():
         "not an ELF file": b"MZ" + obj[2:],
         "not a 64-bit little-endian x86-64 relocatable object": _patched(obj, machine_at, "<H", 183),   # aarch64
         "relocation type 9": _patched(obj, info_at, "<Q", (info >> 32 << 32) | 9),                      # GOTPCREL
+        "a damaged object": obj[:len(obj) // 2],                                                          # cut short
     }
     for message, damaged in cases.items():
         with pytest.raises(elf.Unsupported, match=message):
