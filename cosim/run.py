@@ -37,10 +37,11 @@ class RunResult:
 
 def build_plant_block(scene, numerics, workdir):
     """The plant as a block: GripperPlant in process, or GripperPlant.fmu built from the same code (kept in the
-    bench's cache, cosim.fmu.cached_fmu; built into workdir where the cache cannot be written)."""
+    bench's cache, cosim.fmu.cached_fmu; built into ``workdir()``, a folder made on demand, where the cache cannot
+    be written)."""
     if scene.plant == "fmu":
         from cosim.plant_fmu import build_fmu, cached_fmu, plant_fmu_block
-        fmu = cached_fmu(scene.finger) or build_fmu(workdir, finger=scene.finger)
+        fmu = cached_fmu(scene.finger) or build_fmu(workdir(), finger=scene.finger)
         return plant_fmu_block(fmu, params=scene.params, numerics=numerics,
                                chain=scene.chain if scene.finger == "pymunk" else None,
                                payload=scene.payload, table=scene.table, lift=scene.lift)
@@ -132,8 +133,12 @@ def _simulate(scene, numerics, progress, label, can_log=None, recorder=None, the
     """
     wall0, cpu0 = time.perf_counter(), time.process_time()      # the blocks' building (an FMU's, numba's) included
     diagram = Diagram()
-    workdir = tempfile.TemporaryDirectory(prefix="hcm-fmu-") if scene.plant == "fmu" else None
-    plant = diagram.add(build_plant_block(scene, numerics, workdir and workdir.name))
+    workdirs = []            # a folder to build the FMU in, made only when the cache cannot serve it
+
+    def workdir():
+        workdirs.append(tempfile.TemporaryDirectory(prefix="hcm-fmu-"))
+        return workdirs[-1].name
+    plant = diagram.add(build_plant_block(scene, numerics, workdir))
     can_blocks, order = None, None
     if scene.can is not None:
         from cosim.can_scene import CanBlocks
@@ -179,8 +184,8 @@ def _simulate(scene, numerics, progress, label, can_log=None, recorder=None, the
     finally:
         if bar is not None:
             bar.close()
-        if workdir is not None:
-            workdir.cleanup()
+        for folder in workdirs:
+            folder.cleanup()
         if can_blocks is not None:
             can_blocks.close()
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0

@@ -272,15 +272,22 @@ def prune_versions(root, current, keep=KEEP_VERSIONS):
             if match and (match["module"] is None) == (kind == "native") and os.path.isdir(path):
                 folders.setdefault(match["digest"], []).append((kind, path))
 
-    def last_use(digest):
-        return max(os.stat(path).st_mtime for _, path in folders[digest])
-
-    others = sorted((d for d in folders if d != current), key=last_use, reverse=True)
-    removed = others[max(keep - 1, 0):]
+    removed = beyond_most_recent({d: [path for _, path in found] for d, found in folders.items()}, current, keep)
     for digest in removed:
         for kind, path in folders[digest]:
             _remove_own_files(path, _OWN_FILES[kind])
     return removed
+
+
+def beyond_most_recent(versions, current, keep=KEEP_VERSIONS):
+    """The cache's keeping policy, for its kernels and its FMU builds: of ``versions`` ({version: [its paths]}), the
+    ones to remove, all but ``current`` and the ``keep - 1`` most recently used others. A version's last use is the
+    newest modification time among its paths."""
+    def last_use(version):
+        return max(os.stat(path).st_mtime for path in versions[version])
+
+    others = sorted((v for v in versions if v != current), key=last_use, reverse=True)
+    return others[max(keep - 1, 0):]
 
 
 def _remove_own_files(folder, own):

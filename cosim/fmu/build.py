@@ -248,7 +248,7 @@ def cached_fmu(finger="rom"):
     ``plant_models.jit.KEEP_VERSIONS`` code versions are kept (two commits compared side by side build nothing
     again). A build is written beside its final name and renamed into place, so a process never reads a
     half-written FMU; a file that is not a readable FMU is built again."""
-    from plant_models.jit import KEEP_VERSIONS
+    from plant_models.jit import beyond_most_recent
 
     folder = cache_folder()
     path = folder / f"GripperPlant-{finger}-{fmu_digest(finger)}.fmu"
@@ -265,9 +265,8 @@ def cached_fmu(finger="rom"):
     except OSError:
         return None
     own = re.compile(rf"GripperPlant-{finger}-[0-9a-f]{{16}}\.fmu")           # only this function's own builds
-    builds = sorted((b for b in folder.iterdir() if own.fullmatch(b.name) and b.is_file()),
-                    key=lambda b: b.stat().st_mtime, reverse=True)
-    for old in [b for b in builds if b != path][KEEP_VERSIONS - 1:]:
+    builds = {b: [b] for b in folder.iterdir() if own.fullmatch(b.name) and b.is_file()}
+    for old in beyond_most_recent(builds, path):
         old.unlink(missing_ok=True)
     return path
 
