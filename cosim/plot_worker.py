@@ -64,9 +64,18 @@ class PlotWorker:
 
     def draw(self, path, result):
         """plot.png of ``result`` at ``path``: by the child if it is there and succeeds, else here."""
+        self.start_drawing(path, result)
+        self.finish_drawing(path, result)
+
+    def start_drawing(self, path, result):
+        """Hand ``result`` to the child, which draws it to ``path`` while the caller goes on."""
         if self.pid is not None:
             self._send((str(path), job(result)))
             self._close()
+
+    def finish_drawing(self, path, result):
+        """Wait for the child's plot.png at ``path``; draw it here if the child is missing or failed."""
+        if self.pid is not None:
             status = self._wait()
             if status == 0 and os.path.isfile(path):
                 return

@@ -4,6 +4,7 @@
 ``cosim.output``'s job, so a run that fails writes nothing.
 """
 
+import functools
 import tempfile
 import time
 from dataclasses import dataclass
@@ -33,6 +34,19 @@ class RunResult:
     _log_dir: object = None   # keeps that temporary directory alive
     plot: tuple = None        # (time, columns) for the plot when ``columns`` holds only what the summary needs
     streamed: bool = False    # timeseries.csv was written as the run went (cosim.recorder.StreamingRecorder)
+    pending_estimate: object = None   # the error estimate still to make (run_scene(..., estimate_later=True))
+    estimate_waited_s: float = 0.0    # how long complete_estimate took
+
+    def complete_estimate(self):
+        """Make the error estimate run_scene left to do and put it in the summary (``numerics.error_estimate``;
+        ``run.error_estimate_s`` is then its time). Raises NumericalError when the twin fails."""
+        if self.pending_estimate is not None:
+            wall0 = time.perf_counter()
+            estimate, self.pending_estimate = self.pending_estimate(), None
+            self.estimate_waited_s = time.perf_counter() - wall0
+            self.summary["numerics"]["error_estimate"] = estimate
+            self.summary["run"]["error_estimate_s"] = self.estimate_waited_s
+        return self.summary
 
 
 def build_plant_block(scene, numerics, workdir):
@@ -61,7 +75,7 @@ def build_plant(scene, numerics):
     return GripperPlant(scene.params, numerics)
 
 
-def run_scene(scene, progress=None, recorder=None):
+def run_scene(scene, progress=None, recorder=None, estimate_later=False):
     """Simulate a validated scene; raises NumericalError (nothing written) when the integration fails.
 
     With ``scene.error_estimate`` a twin at finer numerics estimates the run's numerical error
@@ -69,7 +83,9 @@ def run_scene(scene, progress=None, recorder=None):
     ``simulate_s`` and ``error_estimate_s`` (wall, s); the writer adds the rest of the whole run's timing
     (cosim.output). ``progress``: None shows it (a bar on a terminal, a line every few seconds off one), False
     not. ``recorder``: a ``cosim.recorder`` recorder for the run's rows (default: all in memory); a streaming one
-    writes timeseries.csv as the run goes.
+    writes timeseries.csv as the run goes. ``estimate_later``: a reduced-order scene's estimate (a replay, no
+    progress to show) is left for the writer to make (``RunResult.complete_estimate``) once it has handed the plot
+    to its worker process: the two then go on at once.
     """
     budget.check(scene)
     mode = mode_for(progress)
@@ -88,14 +104,16 @@ def run_scene(scene, progress=None, recorder=None):
     if can_summary is not None:
         summary["can"] = can_summary
         summary["cycles"] = can_cycles(scene, t, columns)
-    est_s = 0.0
-    if scene.error_estimate:
+    est_s, pending = 0.0, None
+    if scene.error_estimate and estimate_later and scene.finger == "rom":
+        pending = functools.partial(estimate_error, scene, t, columns, summary, None, twin)
+    elif scene.error_estimate:
         wall0 = time.perf_counter()
         summary["numerics"]["error_estimate"] = estimate_error(scene, t, columns, summary, mode, twin)
         est_s = time.perf_counter() - wall0
     summary["run"].update(simulate_s=wall, error_estimate_s=est_s)
     streamed = recorder is not None and recorder.path is not None
-    return RunResult(t, columns, summary, scene, can_log, log_dir, plot, streamed)
+    return RunResult(t, columns, summary, scene, can_log, log_dir, plot, streamed, pending)
 
 
 def can_cycles(scene, t, columns):

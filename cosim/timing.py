@@ -1,9 +1,10 @@
 """The whole run's clock: what a user waits for, from the process's start to the last output written.
 
 ``summary.run`` (``hcm run``): ``startup_s`` (the interpreter, imports, the scene, up to the simulation's start),
-``simulate_s`` (the master's run, the plant's kernels loaded on their first call included), ``error_estimate_s``,
-``output_s`` (time series, plot, logs; summary.json itself is written last and not counted), ``wall_time_s`` (all of
-it), ``real_time_factor = sim_time_s / wall_time_s``.
+``simulate_s`` (the master's run, the plant's kernels loaded on their first call included), ``error_estimate_s``
+(the error estimate's time after the run; a reduced-order scene's is made while the plot worker draws),
+``output_s`` (time series, plot, logs; not the estimate, and not summary.json itself, written last),
+``wall_time_s`` (all of it), ``real_time_factor = sim_time_s / wall_time_s``.
 """
 
 import os
@@ -35,11 +36,12 @@ def process_start():
 _IMPORTED = time.perf_counter()
 
 
-def finish(summary, started, simulate_from, output_from):
-    """Fill ``summary['run']``'s whole-run times (s) now, as the last output but summary.json is written."""
+def finish(summary, started, simulate_from, output_from, waited=0.0):
+    """Fill ``summary['run']``'s whole-run times (s) now, as the last output but summary.json is written;
+    ``waited``: the part of the output phase spent on the error estimate (``error_estimate_s``)."""
     now = time.perf_counter()
     run = summary["run"]
     wall = now - started
-    run.update(startup_s=simulate_from - started, output_s=now - output_from, wall_time_s=wall,
+    run.update(startup_s=simulate_from - started, output_s=now - output_from - waited, wall_time_s=wall,
                real_time_factor=run["sim_time_s"] / wall if wall > 0 else None)
     return summary

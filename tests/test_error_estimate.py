@@ -84,3 +84,57 @@ def test_the_twin_started_beside_the_run_is_the_one_used(demo, monkeypatch):
     result = run_scene(demo, progress=False)
     assert len(runs) == 1
     assert runs[0].times.tolist() == result.time.tolist()
+
+
+HCM_RUN = """
+import sys
+from cosim import error_estimate
+from cosim.cli import main
+from plant_models.errors import PlantNumericalError
+
+def fails(*args, **kwargs):
+    raise PlantNumericalError("the twin's step failed at t = 0.12 s (as a stiff case might)")
+
+if sys.argv[3] == "failing":
+    error_estimate.replay_estimate = fails
+sys.exit(main(["run", sys.argv[1], "--out", sys.argv[2], "--no-progress"]))
+"""
+
+
+def _hcm_run(scene_path, out, how="as it is"):
+    """``hcm run SCENE --out OUT --no-progress`` (with the estimate failing if ``how`` is "failing")."""
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-c", HCM_RUN, str(scene_path), str(out), how], capture_output=True,
+                          text=True, cwd=str(ROOT), timeout=600)
+
+
+def _estimate(summary):
+    est = dict(summary["numerics"]["error_estimate"])
+    del est["check_cpu_time_s"], est["check_wall_time_s"]
+    return est
+
+
+def test_hcm_run_makes_the_estimate_while_the_plot_is_drawn_and_writes_it(demo, tmp_path):
+    # hcm run makes a reduced-order scene's estimate while the plot worker draws (run_scene(estimate_later=True)),
+    # before summary.json: the same estimate as the run that makes it at once, and the whole run's times still add
+    # up (the estimate counted once, as error_estimate_s)
+    import json
+
+    done = _hcm_run(demo.path, tmp_path / "out")
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "out" / "plot.png").is_file()
+    written = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert _estimate(written) == _estimate(run_scene(demo, progress=False).summary)
+    run = written["run"]
+    parts = run["startup_s"] + run["simulate_s"] + run["error_estimate_s"] + run["output_s"]
+    assert min(run["error_estimate_s"], run["output_s"]) >= 0.0 and parts <= run["wall_time_s"] * (1 + 1e-9)
+
+
+def test_an_estimate_that_fails_while_the_plot_is_drawn_leaves_no_results(demo, tmp_path):
+    # the plot worker is drawing when the estimate fails: it is stopped, and the run's folder never appears
+    done = _hcm_run(demo.path, tmp_path / "out", "failing")
+    assert done.returncode == 3, done.stderr
+    assert "the error estimate's twin run failed" in done.stderr and "Traceback" not in done.stderr
+    assert not (tmp_path / "out").exists() and list(tmp_path.iterdir()) == []

@@ -45,10 +45,12 @@ def main(args):
             recorder = StreamingRecorder(folder / "timeseries.csv", keep=KEEP, label=f"--out {args.out}",
                                          on_columns=announce)
             simulate_from = time.perf_counter()
-            result = run_scene(scene, progress=False if args.no_progress else None, recorder=recorder)
+            result = run_scene(scene, progress=False if args.no_progress else None, recorder=recorder,
+                               estimate_later=True)
             output_from = time.perf_counter()
             write_results(folder, result, plot=plotter if plotter is not None else False,
-                          before_summary=lambda s: timing.finish(s, started, simulate_from, output_from))
+                          before_summary=lambda s: timing.finish(s, started, simulate_from, output_from,
+                                                                 waited=result.estimate_waited_s))
             plotter = None
     finally:
         if plotter is not None:
