@@ -165,8 +165,8 @@ class FabricStack:
         """Indices (0 = bottom) of the sheets whose lowest point is ``lifted_margin`` above the stack's first top
         (cached until the fingers' next step: the pull test and the outputs both ask)."""
         level = self.stack_top + self.params.lifted_margin
-        return self._fingers._cached("lifted", lambda: [i for i, ends in enumerate(self._ends)
-                                                        if self._lowest_of(ends) > level])
+        return self._fingers.per_step("lifted", lambda: [i for i, ends in enumerate(self._ends)
+                                                         if self._lowest_of(ends) > level])
 
     def _lowest_of(self, ends):
         """Lowest point of segments in the world, m, from their ``_ends``: the lower end less the radius. With the

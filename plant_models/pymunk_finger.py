@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from plant_models import chipmunk, jit
+from plant_models import chain_statics, chipmunk, jit
 from plant_models.errors import ModelConfigError, PlantNumericalError
 from plant_models.payload import FINGER_CATEGORY, TABLE_CATEGORY
 from plant_models.ribbon import RIBBON_PNEUMATIC, RibbonParams, open_deflection
@@ -164,13 +164,13 @@ class ChainGeometry:
         held = w_target is not None
         n = N + 2 + (1 if held else 0)
         if jit.KERNEL == "compiled" and self.compiled_statics:
-            from plant_models.chain_statics import newton
             work = self._newton_work
             if n not in work:                                 # the kernel's work arrays, kept (one entry lookup)
                 work[n] = (np.empty((n, n)), np.empty(n), np.empty(n, dtype=np.int64))
             A, r, piv = work[n]
-            done, F = newton(th, lam, F, held, 0.0 if w_target is None else float(w_target), self.K, self.b_phi,
-                             self.mid_mask, float(a), float(self.c), float(tol), int(max_iter), A, r, piv)
+            target = 0.0 if w_target is None else float(w_target)
+            done, F = chain_statics.newton(th, lam, F, held, target, self.K, self.b_phi, self.mid_mask, float(a),
+                                           float(self.c), float(tol), int(max_iter), A, r, piv)
             if done < 0:
                 raise PlantNumericalError(f"chain equilibrium did not converge (N = {N}, w_target = {w_target}, "
                                           f"force = {F})")
@@ -531,7 +531,9 @@ class PymunkFingers:
         self._slip_ref = None
 
     # ---- outputs (cached until the next step, set_state or lift) ---------------------------------------------------
-    def _cached(self, key, compute):
+    def per_step(self, key, compute):
+        """``compute()``, kept under ``key`` until the bodies next change (a step, set_state, the lift): the outputs,
+        the pull test and a payload's own checks ask for the same things within one step."""
         hit = self._cache.get(key)
         if hit is not None and hit[0] == self._stamp:
             return hit[1]
@@ -548,7 +550,7 @@ class PymunkFingers:
         def compute():
             (bx, by), (bvx, bvy) = self.base.position, self.base.velocity
             return [f.middle((bx, by, bvx, bvy)) for f in self.fingers]
-        return self._cached("ws", compute)
+        return self.per_step("ws", compute)
 
     @property
     def w(self):
@@ -563,7 +565,7 @@ class PymunkFingers:
     @property
     def gap(self):
         """Centre-line gap between the middles of the two ribbons, m (to the mirror image for one finger)."""
-        return self._cached("gap", lambda: self._gap_of([f.mid_body.local_to_world(f.half) for f in self.fingers],
+        return self.per_step("gap", lambda: self._gap_of([f.mid_body.local_to_world(f.half) for f in self.fingers],
                                                         self.base.position[0]))
 
     def _gap_of(self, nodes, base_x):
@@ -577,7 +579,7 @@ class PymunkFingers:
         whether it touches its table), from the payload's own one-pass contact walk."""
         if self.payload is None:
             return 0.0, False, False
-        return self._cached("payload", lambda: self.payload.contacts(self._finger_shapes()))
+        return self.per_step("payload", lambda: self.payload.contacts(self._finger_shapes()))
 
     def _finger_shapes(self):
         if not hasattr(self, "_finger_shape_ids"):
@@ -629,7 +631,7 @@ class PymunkFingers:
                 if touching[0]:
                     break
             return touching[0]
-        return self._cached("fingers", compute)
+        return self.per_step("fingers", compute)
 
     def pads_touch(self):
         """Whether a finger's pad touches the other finger (or its mirror plane) or the payload now."""
