@@ -19,28 +19,26 @@ from cosim.recorder import format_rows
 def write_results(folder, result, plot=True, before_summary=None):
     """Write timeseries.csv (unless streamed), plot.png, the CAN log and, last, summary.json into ``folder``.
 
-    ``plot``: True draws it here, False leaves it out, or an object with ``draw(path, result)``
-    (``cosim.plot_worker.PlotWorker``, which draws while an error estimate the run left to do,
-    ``RunResult.complete_estimate``, is made here). ``before_summary(summary)``: called just before summary.json is
-    written (the whole run's timing, ``cosim.timing.finish``).
+    ``plot``: True draws it here, False leaves it out, or a ``cosim.plot_worker.PlotWorker``, which draws while the
+    rest is written and an error estimate the run left to do (``RunResult.complete_estimate``) is made here.
+    ``before_summary(summary)``: called just before summary.json is written (the whole run's timing,
+    ``cosim.timing.finish``).
     """
     folder = Path(folder)
+    worker = None if plot is True or plot is False else plot
     if not result.streamed:
         write_timeseries(folder / "timeseries.csv", result.time, result.columns)
-    drawing = plot not in (True, False) and hasattr(plot, "start_drawing")
-    if drawing:
-        plot.start_drawing(folder / "plot.png", result)     # the worker draws while the rest is written
+    if worker is not None:
+        worker.start_drawing(folder / "plot.png", result)
     if getattr(result, "can_log", None):
         shutil.copyfile(result.can_log, folder / Path(result.can_log).name)
     if getattr(result, "pending_estimate", None) is not None:
         result.complete_estimate()
-    if drawing:
-        plot.finish_drawing(folder / "plot.png", result)
-    elif plot is True:
+    if worker is not None:
+        worker.finish_drawing(folder / "plot.png", result)
+    elif plot:
         from cosim.plot import plot_run
         plot_run(folder / "plot.png", result)
-    elif plot:
-        plot.draw(folder / "plot.png", result)
     if before_summary is not None:
         before_summary(result.summary)
     write_json(folder / "summary.json", result.summary)

@@ -44,9 +44,9 @@ class Unsupported(Exception):
 
 
 class _Section:
-    def __init__(self, index, name, fields):
-        self.index, self.name = index, name
-        (_, self.type, self.flags, _, self.offset, self.size, self.link, self.info, align, self.entsize) = fields
+    def __init__(self, name, fields):
+        self.name = name
+        (_, self.type, self.flags, _, self.offset, self.size, self.link, self.info, align, _) = fields
         self.align = max(align, 1)
         self.address = None        # where it is placed, once it is
 
@@ -107,7 +107,7 @@ def _sections(obj):
         raise Unsupported("section headers of an unexpected form")
     fields = [_SHDR.unpack_from(obj, shoff + k * shentsize) for k in range(shnum)]
     names_at = fields[shstrndx][4]
-    sections = [_Section(k, _string(obj, names_at + f[0]), f) for k, f in enumerate(fields)]
+    sections = [_Section(_string(obj, names_at + f[0]), f) for f in fields]
     for s in sections:
         if s.flags & SHF_ALLOC and (s.flags & SHF_TLS or s.name.startswith(_REFUSED_SECTIONS)):
             raise Unsupported(f"section {s.name}")
@@ -205,7 +205,17 @@ def _protect(address, size, prot):
         raise Unsupported(f"mprotect: {ctypes.get_errno()}")
 
 
+def process_symbol(name):
+    """The address of ``name`` among the symbols this process has loaded (``dlsym`` on the whole process, as MCJIT
+    looks them up), or None."""
+    try:
+        return ctypes.cast(_libc()[name], ctypes.c_void_p).value
+    except AttributeError:
+        return None
+
+
 def _libc():
+    """The process's own symbols (``dlopen(NULL)``), with mmap's and mprotect's argument types."""
     if not _LIBC:
         libc = ctypes.CDLL(None, use_errno=True)
         libc.mmap.restype = ctypes.c_void_p

@@ -30,6 +30,8 @@ import threading
 
 import numpy as np
 
+from plant_models import elf
+
 ARRAY_DTYPES = {np.dtype(np.float64): "float64", np.dtype(np.int64): "int64", np.dtype(np.bool_): "boolean"}
 """Array element types a wrapper takes (numba's names); any other array makes the call a fallback."""
 
@@ -305,8 +307,6 @@ class Library:
 
     def _load(self, obj, symbol):
         if loader() == "elf":
-            from plant_models import elf
-
             try:
                 address = elf.load(obj, _resolve).get(symbol)
             except elf.Unsupported:
@@ -485,21 +485,7 @@ def _resolve(name):
     """The address of a symbol a loaded object uses: numba's run-time's (:func:`_runtime_symbols`) first, as MCJIT
     looks up the symbols registered with it before the process's; then the process's (libc, libm, the C API)."""
     address = _runtime_symbols().get(name)
-    if address is None:
-        try:
-            address = ctypes.cast(_process()[name], ctypes.c_void_p).value
-        except AttributeError:
-            return None
-    return address
-
-
-def _process():
-    if not _PROCESS:
-        _PROCESS.append(ctypes.CDLL(None))
-    return _PROCESS[0]
-
-
-_PROCESS = []
+    return elf.process_symbol(name) if address is None else address
 
 
 def _runtime():

@@ -566,7 +566,7 @@ class PymunkFingers:
     def gap(self):
         """Centre-line gap between the middles of the two ribbons, m (to the mirror image for one finger)."""
         return self.per_step("gap", lambda: self._gap_of([f.mid_body.local_to_world(f.half) for f in self.fingers],
-                                                        self.base.position[0]))
+                                                         self.base.position[0]))
 
     def _gap_of(self, nodes, base_x):
         """The gap from the middle nodes' world positions (m) and the base's x (m)."""
