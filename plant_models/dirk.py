@@ -195,7 +195,18 @@ def _step(t, x, h, seg, k, tau, prm, A, b, bhat, c, ctl, atol, K, x_new, err, st
             stats[ST_RHS] += 1
             K[i, :] = dx
             continue
-        if i > 0:
+        if i >= 2:
+            # predictor: the stage derivative extrapolated (Lagrange, up to quadratic) from the previous stages'
+            m0 = max(0, i - 3)
+            K[i, :] = 0.0
+            for m in range(m0, i):
+                wgt = 1.0
+                for l in range(m0, i):
+                    if l != m:
+                        wgt *= (c[i] - c[l]) / (c[m] - c[l])
+                for j in range(n):
+                    K[i, j] += wgt * K[m, j]
+        elif i > 0:
             K[i, :] = K[i - 1, :]
         else:
             K[i, :] = 0.0
