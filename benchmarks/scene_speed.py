@@ -39,9 +39,18 @@ def unpack(rev, into):
     return Path(into)
 
 
+def user_env(tree, **extra):
+    """The environment of a user's shell running the code of ``tree``. PYTHONDONTWRITEBYTECODE is dropped: a
+    user's Python keeps its bytecode, so the warm-up run writes ``__pycache__`` and the timed runs read it (with it
+    set, every run would compile every module of a freshly unpacked baseline again)."""
+    env = dict(os.environ, PYTHONPATH=str(tree), **extra)
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
+    return env
+
+
 def hcm_run(tree, scene, out, extra=()):
     """(wall s, summary) of ``hcm run tree/scenes/SCENE.toml --out OUT`` with the code of ``tree``."""
-    env = dict(os.environ, PYTHONPATH=str(tree))
+    env = user_env(tree)
     start = time.perf_counter()
     done = subprocess.run([sys.executable, "-m", "cosim.cli", "run", str(tree / "scenes" / f"{scene}.toml"),
                            "--out", str(out), "--no-progress", *extra], capture_output=True, text=True,
@@ -74,7 +83,7 @@ print(best, plant.statistics()["steps"])
 
 def kernel_time(kernel, repeat):
     """(best CPU s, internal steps) of 0.6 s of the demo's plant with HCM_KERNEL=kernel, in a fresh interpreter."""
-    env = dict(os.environ, HCM_KERNEL=kernel, PYTHONPATH=str(ROOT))
+    env = user_env(ROOT, HCM_KERNEL=kernel)
     done = subprocess.run([sys.executable, "-c", KERNEL, str(repeat)], capture_output=True, text=True, env=env,
                           timeout=3600, check=True)
     cpu, steps = done.stdout.split()
@@ -126,7 +135,7 @@ def report_scene(m, baseline):
 
 def suite_time(tree):
     """(wall s, pytest's last line) of the tree's whole test suite, as README runs it."""
-    env = dict(os.environ, PYTHONPATH=str(tree))
+    env = user_env(tree)
     start = time.perf_counter()
     done = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider"], cwd=str(tree), env=env,
                           capture_output=True, text=True, timeout=7200)
