@@ -229,7 +229,7 @@ def valves_off_from(run, t0):
 
 def antisymmetric_period(scene):
     """2 pi / omega2: the period of the ribbon's antisymmetric mode about its open state, s (finger_rom)."""
-    from plant_models.finger_rom import RomFinger
+    from plant_models.finger_rom import rom_finger
 
-    f = RomFinger(scene.params.finger)
+    f = rom_finger(scene.params.finger)
     return 2.0 * math.pi * math.sqrt(f.M[1] / ((f.P[1] - f.P[0]) * f.b[1]))

@@ -17,8 +17,8 @@ def static_reference(scene):
     if scene.finger == "pymunk":
         from plant_models.gripper_pymunk import reference
         return reference(scene.params, scene.chain, scene.payload)
-    from plant_models.finger_rom import RomFinger
-    return RomFinger(scene.params.finger).reference(scene.params)
+    from plant_models.finger_rom import static_reference
+    return static_reference(scene.params)
 
 
 def summarize(scene, t, columns, wall, cpu, stats, numerics):

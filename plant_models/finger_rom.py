@@ -19,6 +19,7 @@ The mirrored finger pair meets at the centre line (or on a payload of diameter `
 the middle of each ribbon's silicone pad.
 """
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -173,3 +174,17 @@ class RomFinger:
 
         F_fold, q1_fold = self.fold()
         return StaticReference.build(params, self.gap, self.q1_open, q1_fold, F_fold, self.contact_gap)
+
+
+@functools.lru_cache(maxsize=32)
+def rom_finger(fp: FingerParams) -> RomFinger:
+    """The RomFinger of ``fp``, made once per process and shared (it holds no state): its modal quadratures take a
+    millisecond or two, and one run builds the plant, its error twin and its summary from the same parameters."""
+    return RomFinger(fp)
+
+
+@functools.lru_cache(maxsize=32)
+def static_reference(params):
+    """The static reference (plant_models.reference.StaticReference, frozen) of the reduced-order finger in the plant
+    ``params`` (a GripperParams), computed once per process and parameter set."""
+    return rom_finger(params.finger).reference(params)

@@ -22,7 +22,7 @@ from plant_models import dirk, lumped, signals, stepper
 from plant_models.chamber import RATES, ChamberParams, Environment
 from plant_models.constants import R_AIR
 from plant_models.errors import ModelConfigError, PlantNumericalError, UnstableStepError
-from plant_models.finger_rom import FingerParams, RomFinger
+from plant_models.finger_rom import FingerParams, rom_finger, static_reference
 from plant_models.lumped import M_C, M_R, M_SUP, M_VENT, P_C, P_R, Q1, Q2, STATE, V1, V2  # noqa: F401
 from plant_models.valve import HISTORY, ValveParams, command_index
 from plant_models.valve import pack as pack_valve
@@ -101,8 +101,8 @@ class ReducedOrderFinger:
     can_roll_back = True
 
     def __init__(self, params: GripperParams):
-        self.model = RomFinger(params.finger)
-        self.reference = self.model.reference(params)
+        self.model = rom_finger(params.finger)
+        self.reference = static_reference(params)
         self.parameters = lumped.pack(params, self.model.q1_open, self.model, self.reference.gap_leave)
         self.params = params
         fp = params.finger
