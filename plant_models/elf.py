@@ -17,8 +17,9 @@ only serves a debugger.
 
 What is refused. Anything else raises :class:`Unsupported` and the caller loads the object with llvmlite instead: a
 file that is not a 64-bit little-endian x86-64 relocatable object, REL (not RELA) relocations, other relocation
-types, thread-local symbols, constructors, an undefined symbol nobody defines. The memory is never unmapped:
-a loaded kernel lives as long as the process (a daemon thread may run one while the interpreter exits).
+types, thread-local symbols, constructors, an undefined symbol nobody defines; the memory of an object refused
+while it was being placed is unmapped at once. A loaded object's memory is never unmapped: a loaded kernel lives as
+long as the process (a daemon thread may run one while the interpreter exits).
 """
 
 import ctypes
@@ -73,19 +74,26 @@ def _load(obj, resolve):
         s.offset_in_image = _append(images[bool(s.flags & SHF_WRITE)], s.align, data)
     commons = {k: _append(images[True], max(align, 1), bytes(size))        # zeroed, as a linker's .bss
                for k, (_, _, shndx, align, size) in enumerate(entries) if shndx == SHN_COMMON}
-    base = {w: _allocate(len(images[w])) for w in images}
-    for s in placed:
-        s.address = base[bool(s.flags & SHF_WRITE)] + s.offset_in_image
-    symbols, defined = _symbols(entries, sections, resolve, {k: base[True] + at for k, at in commons.items()})
-    for rela in sections:
-        if rela.type == SHT_REL and _is_loaded(sections[rela.info]):
-            raise Unsupported(f"REL relocations in {rela.name}")
-        if rela.type == SHT_RELA and _is_loaded(sections[rela.info]):
-            target = sections[rela.info]
-            _relocate(obj, rela, target, images[bool(target.flags & SHF_WRITE)], symbols)
-    for writable, address in base.items():
-        ctypes.memmove(address, bytes(images[writable]), len(images[writable]))
-    _protect(base[False], len(images[False]), mmap.PROT_READ | mmap.PROT_EXEC)
+    base = {}
+    try:
+        for writable, image in images.items():
+            base[writable] = _allocate(len(image))
+        for s in placed:
+            s.address = base[bool(s.flags & SHF_WRITE)] + s.offset_in_image
+        symbols, defined = _symbols(entries, sections, resolve, {k: base[True] + at for k, at in commons.items()})
+        for rela in sections:
+            if rela.type == SHT_REL and _is_loaded(sections[rela.info]):
+                raise Unsupported(f"REL relocations in {rela.name}")
+            if rela.type == SHT_RELA and _is_loaded(sections[rela.info]):
+                target = sections[rela.info]
+                _relocate(obj, rela, target, images[bool(target.flags & SHF_WRITE)], symbols)
+        for writable, address in base.items():
+            ctypes.memmove(address, bytes(images[writable]), len(images[writable]))
+        _protect(base[False], len(images[False]), mmap.PROT_READ | mmap.PROT_EXEC)
+    except BaseException:
+        for writable, address in base.items():        # refused before anything ran in it: given back at once
+            _release(address, len(images[writable]))
+        raise
     return defined
 
 
@@ -189,15 +197,21 @@ def _relocate(obj, rela, target, image, symbols):
 
 
 def _allocate(size):
-    """The address of fresh anonymous read-write memory of at least ``size`` bytes, from libc's ``mmap``: never
-    unmapped (a Python ``mmap`` object would unmap it when collected, at the latest at the interpreter's exit,
-    while a daemon thread may still be running a kernel in it)."""
+    """The address of fresh anonymous read-write memory of at least ``size`` bytes, from libc's ``mmap``. A loaded
+    object's memory is never unmapped (a Python ``mmap`` object would unmap it when collected, at the latest at the
+    interpreter's exit, while a daemon thread may still be running a kernel in it); only an object refused while it
+    was being placed gives its memory back (:func:`_release`)."""
     libc = _libc()
     address = libc.mmap(None, max(size, 1), mmap.PROT_READ | mmap.PROT_WRITE, mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS,
                         -1, 0)
     if address in (None, ctypes.c_void_p(-1).value):
         raise Unsupported(f"mmap: {ctypes.get_errno()}")
     return address
+
+
+def _release(address, size):
+    """Unmap what :func:`_allocate` returned for ``size`` bytes; returns munmap's status (0: done)."""
+    return _libc().munmap(address, max(size, 1))
 
 
 def _protect(address, size, prot):
@@ -222,6 +236,7 @@ def _libc():
         libc.mmap.argtypes = (ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int, ctypes.c_int, ctypes.c_int,
                               ctypes.c_long)
         libc.mprotect.argtypes = (ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int)
+        libc.munmap.argtypes = (ctypes.c_void_p, ctypes.c_size_t)
         _LIBC.append(libc)
     return _LIBC[0]
 

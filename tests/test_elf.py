@@ -88,6 +88,28 @@ def test_what_the_loader_does_not_do_is_refused_not_guessed():
         elf.load(obj, lambda name: None)
 
 
+def test_an_object_refused_after_its_memory_was_allocated_gives_the_memory_back(monkeypatch):
+    # An unknown relocation type and an undefined symbol are found after the two mappings were made: each is unmapped
+    # again (munmap answers 0 for exactly those addresses and sizes), and nothing else is.
+    obj = base64.b64decode(_record()["object"])
+    info_at = _first_relocation(obj) + 8
+    info = struct.unpack_from("<Q", obj, info_at)[0]
+    allocated, released = [], []
+    allocate, release = elf._allocate, elf._release
+    monkeypatch.setattr(elf, "_allocate", lambda size: allocated.append((allocate(size), size)) or allocated[-1][0])
+    monkeypatch.setattr(elf, "_release", lambda address, size: released.append(((address, size),
+                                                                                release(address, size))))
+    for damaged, resolve in ((_patched(obj, info_at, "<Q", (info >> 32 << 32) | 9), native._resolve),
+                             (obj, lambda name: None)):
+        allocated.clear(), released.clear()
+        with pytest.raises(elf.Unsupported):
+            elf.load(damaged, resolve)
+        assert len(allocated) == 2 and released == [(a, 0) for a in allocated]
+    allocated.clear(), released.clear()
+    symbols = elf.load(obj, native._resolve)                 # a loaded object keeps its memory
+    assert len(allocated) == 2 and released == [] and _mapping(symbols[_record()["symbol"]]) == "r-xp"
+
+
 def test_an_object_the_loader_refuses_is_loaded_by_llvmlite_with_the_same_answers(monkeypatch):
     def refuse(obj, resolve):
         raise elf.Unsupported("as if it used a relocation the loader does not know")
