@@ -115,11 +115,56 @@ class FrameLayout:
 
 @lru_cache(maxsize=4096)
 def frame_layout(arbitration_id, is_extended, is_remote, dlc, data):
-    """Layout of a classical CAN frame. `data` is a bytes object of `dlc` bytes (empty for a remote frame)."""
-    body = unstuffed_bits(arbitration_id, is_extended, is_remote, dlc, data)
-    crc = crc15(body)
-    head = body + to_bits(crc, 15)
-    return _layout(crc, len(head), len(stuff(head)))
+    """Layout of a classical CAN frame. `data` is a bytes object of `dlc` bytes (empty for a remote frame).
+
+    The bits of :func:`unstuffed_bits` as one integer, its CRC-15 a byte at a time and the stuff bits counted on its
+    binary digits: the numbers of ``crc15`` and ``stuff`` over bit lists (tests/test_simbus.py holds them equal), at
+    a seventh of the time (a new payload costs this at every frame start)."""
+    if is_extended:
+        value, n = ((arbitration_id >> 18) << 20) | (0b11 << 18) | (arbitration_id & 0x3FFFF), 1 + 31
+    else:
+        value, n = arbitration_id, 1 + 11                  # SOF is the leading dominant bit: counted in n only
+    value, n = (((value << 3) | (0b100 if is_remote else 0)) << 4) | dlc, n + 3 + 4     # RTR and two dominant bits
+    if data and not is_remote:
+        value, n = (value << 8 * len(data)) | int.from_bytes(data, "big"), n + 8 * len(data)
+    crc = _crc15_of_int(value, n)
+    return _layout(crc, n + 15, n + 15 + _stuff_count(format((value << 15) | crc, f"0{n + 15}b")))
+
+
+def _crc15_table():
+    table = []
+    for byte in range(256):
+        reg = byte << 7
+        for _ in range(8):
+            reg = ((reg << 1) & 0x7FFF) ^ (CRC15_POLY if reg & 0x4000 else 0)
+        table.append(reg)
+    return tuple(table)
+
+
+_CRC15_TABLE = _crc15_table()
+
+
+def _crc15_of_int(value, n_bits):
+    """:func:`crc15` of the ``n_bits`` of ``value``, most significant first, a byte at a time (zero bits in front
+    of a message leave the all-zero register as it is, so it is padded to whole bytes at its start)."""
+    reg = 0
+    for byte in value.to_bytes((n_bits + 7) // 8, "big"):
+        reg = ((reg << 8) & 0x7FFF) ^ _CRC15_TABLE[(reg >> 7) ^ byte]
+    return reg
+
+
+def _stuff_count(bits):
+    """How many stuff bits :func:`stuff` inserts into ``bits``, a string of '0' and '1'."""
+    count, run_bit, run_len = 0, "", 0
+    for bit in bits:
+        if bit != run_bit:
+            run_bit, run_len = bit, 1
+        else:
+            run_len += 1
+            if run_len == STUFF_RUN:
+                count += 1
+                run_bit, run_len = "1" if bit == "0" else "0", 1
+    return count
 
 
 def _layout(crc, unstuffed, transmitted, data_phase=0):

@@ -13,7 +13,8 @@ import pytest
 
 from cosim.errors import BenchError, ConfigError
 from cosim.simbus import FaultConfig, SimASCWriter, SimBus, SimNetwork
-from cosim.simbus_frame import crc15, frame_layout, stuff, to_bits, unstuffed_bits, worst_case_bits
+from cosim.simbus_frame import (MAX_EXTENDED_ID, MAX_STANDARD_ID, crc15, frame_layout, stuff, to_bits,
+                                 unstuffed_bits, worst_case_bits)
 
 BIT = 2e-6  # s per bit at 500 kbit/s
 TS_TOL = 1e-6
@@ -113,6 +114,24 @@ def test_frame_lengths_within_nominal_and_worst_case_bounds():
             longest = max(longest, layout.total_bits)
     assert worst_case_bits(8, False) == 135 and worst_case_bits(8, True) == 160
     assert longest * BIT <= 270e-6  # facts.md: an 8-byte standard frame at 500 kbit/s takes at most about 270 us
+
+
+def test_frame_layout_is_the_bit_lists_crc_and_stuffing():
+    # frame_layout works on one integer; the bit-list functions above (checked by hand and by polynomial division)
+    # give the same CRC and stuff bits for every kind of frame: standard and extended ids at their extremes,
+    # remote frames, 0-8 bytes, runs of equal bits and random payloads.
+    rng = random.Random(17)
+    for _ in range(5000):
+        is_ext, is_remote = rng.random() < 0.5, rng.random() < 0.2
+        n = rng.randrange(9)
+        data = b"" if is_remote else bytes(rng.choice((0x00, 0xFF, 0x0F, rng.randrange(256))) for _ in range(n))
+        top = MAX_EXTENDED_ID if is_ext else MAX_STANDARD_ID
+        ident = rng.choice((0, top, rng.randrange(top + 1)))
+        head = unstuffed_bits(ident, is_ext, is_remote, n, data)
+        head += to_bits(crc15(head), 15)
+        layout = frame_layout(ident, is_ext, is_remote, n, data)
+        assert (layout.crc, layout.unstuffed_bits, layout.stuff_bits) == (crc15(head[:-15]), len(head),
+                                                                           len(stuff(head)) - len(head))
 
 
 def test_remote_frame_has_no_data_field_but_keeps_dlc():
