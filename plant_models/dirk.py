@@ -15,7 +15,8 @@ interpolated, not read off a step or output grid.
 Methods (``TABLEAUS``): ``esdirk3``, Kennedy & Carpenter's ESDIRK3(2)4L[2]SA (L-stable, stiffly accurate, third
 order with a second-order embedded solution; Appl. Numer. Math. 44 (2003), the implicit part of ARK3(2)4L[2]SA),
 with an adaptive step; ``sdirk2``, Alexander's two-stage second-order L-stable SDIRK at a fixed step, halved when
-Newton fails. Stages are solved by a simplified Newton iteration on the analytic Jacobian (one LU per step); the
+Newton fails. Stages are solved by a simplified Newton iteration on the analytic Jacobian (one LU per step), each
+from a predictor (the linearised stage after an explicit first one, then extrapolation through the step's stages); the
 error estimate is filtered through the same LU (Hairer & Wanner, Solving ODEs II, IV.8), so that stiff components do
 not inflate it. A step is also refused when a chamber's pressure leaves the hull of its reservoirs (supply,
 atmosphere, its own pressure at the step's start) without the ribbon compressing its units.
@@ -195,7 +196,29 @@ def _step(t, x, h, seg, k, tau, prm, A, b, bhat, c, ctl, atol, K, x_new, err, st
             stats[ST_RHS] += 1
             K[i, :] = dx
             continue
-        if i > 0:
+        if i >= 2:
+            # Newton starts from the stage derivative extrapolated (Lagrange in c, up to quadratic) through the
+            # step's earlier stages: their nonlinearity carries over, where the linearised stage below would not
+            m0 = max(0, i - 3)
+            K[i, :] = 0.0
+            for m in range(m0, i):
+                wgt = 1.0
+                for l in range(m0, i):
+                    if l != m:
+                        wgt *= (c[i] - c[l]) / (c[m] - c[l])
+                for j in range(n):
+                    K[i, j] += wgt * K[m, j]
+        elif i == 1 and A[0, 0] == 0.0:
+            # after an explicit first stage, Newton starts from the stage of the problem linearised at (t, x), which
+            # saves it the first iteration: (I - gh J) K_1 = K_0 + a_10 h J K_0, that is
+            # K_1 = (1 + r) (I - gh J)^-1 K_0 - r K_0 with r = a_10 / a_11, one solve with the step's LU
+            r = A[1, 0] / A[1, 1]
+            for j in range(n):
+                K[i, j] = K[0, j]
+            lu_solve(J, piv, K[i])
+            for j in range(n):
+                K[i, j] = (1.0 + r) * K[i, j] - r * K[0, j]
+        elif i > 0:
             K[i, :] = K[i - 1, :]
         else:
             K[i, :] = 0.0
@@ -336,8 +359,8 @@ def advance(x, t0, seg, tau, prm, A, b, bhat, c, ctl, atol, t_out, x_out, ev, n_
     steps go their own way and the outputs are interpolated (cubic Hermite on both ends' derivatives).
 
     ``x`` is updated in place to the state at the end. ``hstate[0]``: the step to try first (in; <= 0: the largest),
-    the step to try next (out); ``hstate[1]``: the direction of the last pad contact crossing (0: none yet). ``ev`` (rows t, kind, direction of q1) receives the events found from row
-    ``n_ev[0]`` on (updated). ``stats`` (ST_*) accumulates. Returns OK, FAIL_STEP (no step down to the smallest
+    the step to try next (out); ``hstate[1]``: the direction of the last pad contact crossing (0: none yet). ``ev``
+    (rows t, kind, direction of q1) receives the events found from row ``n_ev[0]`` on (updated). ``stats`` (ST_*) accumulates. Returns OK, FAIL_STEP (no step down to the smallest
     allowed succeeds), FAIL_DOMAIN (the state left the model's domain) or FAIL_EVENTS (the event log is full).
     """
     n = N_STATE

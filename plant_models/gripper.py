@@ -39,6 +39,11 @@ TYPICAL = np.array([1e5, 1e-5, 1e5, 1e-5, 1e-2, 1e-2, 1.0, 1.0, 1e-5, 1e-5])
 NEWTON_ATOL = np.array([10.0, 1e-9, 10.0, 1e-9, 1e-6, 1e-6, 1e-4, 1e-4, 1e-9, 1e-9])
 METHODS = ("esdirk3", "sdirk2", "rk4", "scipy")
 SCIPY_ATOL_FRACTION = 1e-4  # the scipy reference's absolute tolerances, as a fraction of NEWTON_ATOL
+# esdirk3's Newton stops when an update is this fraction of the error scale. With dirk's stage predictors, 0.01 left
+# a Newton error that the run and its replay twin share, so their difference missed it (the demo's contact time at
+# rtol 1e-3: estimate 0.10 of the error); 0.003 keeps the estimates about where 0.01 without predictors had them, in 11-12 %
+# fewer iterations (docs/parameters.md).
+NEWTON_KAPPA = 0.003
 EVENT_CAPACITY = 64
 SEGMENTS = 256            # segments one plant step may hold before its scratch arrays grow
 
@@ -205,7 +210,7 @@ class GripperPlant:
         self._ctl[dirk.K_H_MAX] = num.step
         self._ctl[dirk.K_H_MIN] = 1e-12 if adaptive else 1e-9
         self._ctl[dirk.K_H_FIXED] = num.step
-        self._ctl[dirk.K_NEWTON_KAPPA] = 0.01 if adaptive else 1e-3
+        self._ctl[dirk.K_NEWTON_KAPPA] = NEWTON_KAPPA if adaptive else 1e-3
         self._ctl[dirk.K_MAX_NEWTON] = 8 if adaptive else 10
         self._ctl[dirk.K_EVENTS] = 1.0
         self._ctl[dirk.K_HULL_SLACK] = HULL_SLACK
