@@ -40,6 +40,22 @@ def test_fold_force_tends_to_planar_theory_as_the_imperfection_vanishes(ribbon):
     assert all(F < theory * (1 + 1e-4) for F in folds)
 
 
+def test_the_fold_scales_with_the_modulus_down_to_subnormal_buckling_loads():
+    # Every force of the linear-elastic ribbon is proportional to E and the fold's deflection is independent of it.
+    # At E = 1e-304 Pa (a scene's youngs_modulus_MPa = 1e-310, which the scene accepts) P1 and P2 are subnormal:
+    # (P2 - P1) * 1e-14 rounds away and the fold's first samples fell onto P2, where q2/q1 is unbounded (numpy warned
+    # of a division by zero). The fold is the same there, with no warning.
+    import warnings
+
+    E = RIBBON_PNEUMATIC.E
+    F, q1 = RomFinger(FingerParams()).fold()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        F_tiny, q1_tiny = RomFinger(FingerParams(ribbon=replace(RIBBON_PNEUMATIC, E=1e-304))).fold()
+    assert q1_tiny == pytest.approx(q1, rel=1e-9)
+    assert F_tiny / 1e-304 == pytest.approx(F / E, rel=1e-6)
+
+
 def test_barrier_is_planar_theory():
     """Energy of the saddle (N = P2, middle at 0) above the open well: (P2 - P1) D minus the stretch correction."""
     f = RomFinger(FingerParams())
