@@ -27,6 +27,7 @@ import numpy as np
 
 from plant_models import lumped
 from plant_models.constants import GRAVITY
+from plant_models.errors import ModelConfigError
 from plant_models.ribbon import CLAMPED_MODE_FACTORS, RibbonParams
 
 # tan(x) = x: the antisymmetric clamped buckling mode has phi2 = 1 - 2x/L - cos(2 N x / L) + sin(2 N x / L) / N.
@@ -76,6 +77,10 @@ class RomFinger:
         self.drag = [0.5 * fp.air_density * fp.drag_coefficient * r.h * float(np.trapezoid(np.abs(ph) ** 3, x))
                      for ph in phi]
         self.P = [r.buckling_load(0), r.buckling_load(1)]
+        if not 0.0 < self.P[0] < self.P[1] < math.inf:
+            raise ModelConfigError(f"ribbon.E = {r.E:.3g} Pa with ribbon.rigidity_factor = {r.rigidity_factor:.3g}: "
+                                   f"buckling loads P1 = {self.P[0]:.3g} N, P2 = {self.P[1]:.3g} N; the bending "
+                                   f"rigidity E I = {r.EI:.3g} N m^2 is too small to compute with (P2 > P1 > 0 needed)")
         xF = 0.5 * L * (1.0 + 2.0 * fp.load_offset)
         self.phiF = [float(f(xF)) for f in shapes]
         self.kax = r.EA / L

@@ -104,6 +104,11 @@ SCENES = [
      ["[ribbon].prestress_mm = 1000:", "below the ribbon's length"]),
     ("ribbon-tilt", edit("[ribbon]", "[ribbon]\ntilt_deg = 90"), 2, ["[ribbon].tilt_deg = 90:", "<= 45"]),
     ("ribbon-ends", edit("[ribbon]", '[ribbon]\nends = "free"'), 2, ['[ribbon].ends = "free":']),
+    # in range (the bound is open at 0) but with buckling loads that underflow to 0: a ZeroDivisionError before
+    ("ribbon-modulus-underflow", edit("[ribbon]", "[ribbon]\nyoungs_modulus_MPa = 5e-324"), 2,
+     ["ribbon.E = 4.94e-318 Pa", "too small to compute with"]),
+    ("ribbon-rigidity-underflow", edit("[ribbon]", "[ribbon]\nrigidity_factor = 5e-324"), 2,
+     ["ribbon.rigidity_factor = 4.94e-324", "too small to compute with"]),
     ("pads-friction", section("[pads]\nfriction = -1"), 2, ["[pads].friction = -1:"]),
     ("valve-critical", section("[valves.inlet]\ncritical_ratio = 0.95"), 2,
      ["[valves.inlet].critical_ratio = 0.95:", "<= 0.9"]),
