@@ -118,8 +118,8 @@ def frame_layout(arbitration_id, is_extended, is_remote, dlc, data):
     """Layout of a classical CAN frame. `data` is a bytes object of `dlc` bytes (empty for a remote frame).
 
     The bits of :func:`unstuffed_bits` as one integer, its CRC-15 a byte at a time and the stuff bits counted on its
-    binary digits: the numbers of ``crc15`` and ``stuff`` over bit lists (tests/test_simbus.py holds them equal), at
-    a seventh of the time (a new payload costs this at every frame start)."""
+    binary digits: the numbers of ``crc15`` and ``stuff`` over bit lists (tests/test_simbus.py holds them equal), in
+    a third of their time or less (a new payload costs this at every frame start)."""
     if is_extended:
         value, n = ((arbitration_id >> 18) << 20) | (0b11 << 18) | (arbitration_id & 0x3FFFF), 1 + 31
     else:

@@ -360,8 +360,9 @@ def advance(x, t0, seg, tau, prm, A, b, bhat, c, ctl, atol, t_out, x_out, ev, n_
 
     ``x`` is updated in place to the state at the end. ``hstate[0]``: the step to try first (in; <= 0: the largest),
     the step to try next (out); ``hstate[1]``: the direction of the last pad contact crossing (0: none yet). ``ev``
-    (rows t, kind, direction of q1) receives the events found from row ``n_ev[0]`` on (updated). ``stats`` (ST_*) accumulates. Returns OK, FAIL_STEP (no step down to the smallest
-    allowed succeeds), FAIL_DOMAIN (the state left the model's domain) or FAIL_EVENTS (the event log is full).
+    (rows t, kind, direction of q1) receives the events found from row ``n_ev[0]`` on (updated). ``stats`` (ST_*)
+    accumulates. Returns OK, FAIL_STEP (no step down to the smallest allowed succeeds), FAIL_DOMAIN (the state left
+    the model's domain) or FAIL_EVENTS (the event log is full).
     """
     n = N_STATE
     adaptive = ctl[K_ADAPTIVE] > 0.0

@@ -169,7 +169,7 @@ class RomFinger:
         """Limit point of the open well under a push at the load point: (F_fold in N, q1 at the fold in m)."""
         P1, P2 = self.P
         N = P2 - (P2 - P1) * np.logspace(-14.0, 0.0, 4000)
-        N = N[N < P2]      # where P2 - P1 is within about 1 % of P2 the first samples round onto P2: kappa unbounded
+        N = N[N < P2]      # with subnormal loads (P2 - P1) * 1e-14 rounds away: samples on P2, kappa unbounded
         F, q1, _ = self.static_branch(N)
         i = int(np.argmax(F))
         return float(F[i]), float(q1[i])

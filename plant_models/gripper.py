@@ -41,8 +41,8 @@ METHODS = ("esdirk3", "sdirk2", "rk4", "scipy")
 SCIPY_ATOL_FRACTION = 1e-4  # the scipy reference's absolute tolerances, as a fraction of NEWTON_ATOL
 # esdirk3's Newton stops when an update is this fraction of the error scale. With dirk's stage predictors, 0.01 left
 # a Newton error that the run and its replay twin share, so their difference missed it (the demo's contact time at
-# rtol 1e-3: estimate 0.10 of the error); 0.003 keeps the estimates about where 0.01 without predictors had them, in 11-12 %
-# fewer iterations (docs/parameters.md).
+# rtol 1e-3: estimate 0.10 of the error); 0.003 keeps the estimates about where 0.01 without predictors had them, in
+# 11-12 % fewer iterations (docs/parameters.md).
 NEWTON_KAPPA = 0.003
 EVENT_CAPACITY = 64
 SEGMENTS = 256            # segments one plant step may hold before its scratch arrays grow

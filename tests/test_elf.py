@@ -94,18 +94,29 @@ def test_an_object_refused_after_its_memory_was_allocated_gives_the_memory_back(
     obj = base64.b64decode(_record()["object"])
     info_at = _first_relocation(obj) + 8
     info = struct.unpack_from("<Q", obj, info_at)[0]
-    allocated, released = [], []
+    allocated, released = [], []                # (address, size); ((address, size), munmap's status)
     allocate, release = elf._allocate, elf._release
-    monkeypatch.setattr(elf, "_allocate", lambda size: allocated.append((allocate(size), size)) or allocated[-1][0])
-    monkeypatch.setattr(elf, "_release", lambda address, size: released.append(((address, size),
-                                                                                release(address, size))))
+
+    def recording_allocate(size):
+        allocated.append((allocate(size), size))
+        return allocated[-1][0]
+
+    def recording_release(address, size):
+        status = release(address, size)
+        released.append(((address, size), status))
+        return status
+
+    monkeypatch.setattr(elf, "_allocate", recording_allocate)
+    monkeypatch.setattr(elf, "_release", recording_release)
     for damaged, resolve in ((_patched(obj, info_at, "<Q", (info >> 32 << 32) | 9), native._resolve),
                              (obj, lambda name: None)):
-        allocated.clear(), released.clear()
+        allocated.clear()
+        released.clear()
         with pytest.raises(elf.Unsupported):
             elf.load(damaged, resolve)
         assert len(allocated) == 2 and released == [(a, 0) for a in allocated]
-    allocated.clear(), released.clear()
+    allocated.clear()
+    released.clear()
     symbols = elf.load(obj, native._resolve)                 # a loaded object keeps its memory
     assert len(allocated) == 2 and released == [] and _mapping(symbols[_record()["symbol"]]) == "r-xp"
 
