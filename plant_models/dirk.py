@@ -47,6 +47,12 @@ N_STATS = 9
 STAT_NAMES = ("steps", "rejected_steps", "newton_failures", "newton_iterations", "rhs_evaluations",
               "jacobian_evaluations", "hull_rejections", "event_retakes", "events")
 
+# the last step of a dense call (``advance``'s ``look``): valid flag, its start and end time, then the state and its
+# derivative at the start and at the end, N_STATE each
+L_VALID, L_TA, L_TB, L_XA = 0, 1, 2, 3
+L_FA, L_XB, L_FB = L_XA + N_STATE, L_XA + 2 * N_STATE, L_XA + 3 * N_STATE
+N_LOOK = L_XA + 4 * N_STATE
+
 EV_LEAVE, EV_CONTACT, EV_CLOSED = 0, 1, 2
 EVENT_NAMES = ("leave_open", "pad_contact", "closed")
 
@@ -284,11 +290,14 @@ def _hermite_q1(tau, q0, v0, q1, v1, h):
 
 @kernel
 def _hermite_state(tau, h, x0, f0, x1, f1, out):
-    """The state at fraction tau of a step from its values and derivatives at both ends (cubic Hermite)."""
+    """The state at fraction tau of a step from its values and derivatives at both ends (cubic Hermite).
+
+    Written from x0 (h00 = 1 - h01), so that a component at rest over the step (x1 = x0, no rate), such as the air
+    used during an unpowered hold, is exactly x0 and not x0 (h00 + h01), which rounds."""
     t2, t3 = tau * tau, tau * tau * tau
-    h00, h10, h01, h11 = 2.0 * t3 - 3.0 * t2 + 1.0, t3 - 2.0 * t2 + tau, -2.0 * t3 + 3.0 * t2, t3 - t2
+    h10, h01, h11 = t3 - 2.0 * t2 + tau, -2.0 * t3 + 3.0 * t2, t3 - t2
     for j in range(out.shape[0]):
-        out[j] = h00 * x0[j] + h10 * h * f0[j] + h01 * x1[j] + h11 * h * f1[j]
+        out[j] = x0[j] + h01 * (x1[j] - x0[j]) + h * (h10 * f0[j] + h11 * f1[j])
 
 
 @kernel
@@ -352,7 +361,7 @@ def _log_events(t, h, x, x_new, levels, ev, n_ev, stats, last_contact):
 
 
 @kernel
-def advance(x, t0, seg, tau, prm, A, b, bhat, c, ctl, atol, t_out, x_out, ev, n_ev, stats, hstate):
+def advance(x, t0, seg, tau, prm, A, b, bhat, c, ctl, atol, t_out, x_out, ev, n_ev, stats, hstate, look):
     """Integrate from (t0, x) over the segments ``seg`` (rows S_*, contiguous, seg[0, S_TA] == t0), storing the
     state at each time of ``t_out`` (ascending, the last one = the last segment's end) in the rows of ``x_out``:
     steps land on each, or, with ``ctl[K_DENSE]`` (an explicit first stage and a stiffly accurate method: esdirk3),
@@ -362,7 +371,8 @@ def advance(x, t0, seg, tau, prm, A, b, bhat, c, ctl, atol, t_out, x_out, ev, n_
     the step to try next (out); ``hstate[1]``: the direction of the last pad contact crossing (0: none yet). ``ev``
     (rows t, kind, direction of q1) receives the events found from row ``n_ev[0]`` on (updated). ``stats`` (ST_*)
     accumulates. Returns OK, FAIL_STEP (no step down to the smallest allowed succeeds), FAIL_DOMAIN (the state left
-    the model's domain) or FAIL_EVENTS (the event log is full).
+    the model's domain) or FAIL_EVENTS (the event log is full). A dense call also leaves its last step in ``look``
+    (L_*: the step's ends, their states and derivatives), from which a later time inside it is interpolated.
     """
     n = N_STATE
     adaptive = ctl[K_ADAPTIVE] > 0.0
@@ -438,6 +448,11 @@ def advance(x, t0, seg, tau, prm, A, b, bhat, c, ctl, atol, t_out, x_out, ev, n_
                     _hermite_state((t_out[j_out] - t) / (t_new - t), t_new - t, x, K[0], x_new, K[last],
                                    x_out[j_out])
                     j_out += 1
+                if j_out == t_out.shape[0]:
+                    look[L_VALID], look[L_TA], look[L_TB] = 1.0, t, t_new
+                    for j in range(n):
+                        look[L_XA + j], look[L_FA + j] = x[j], K[0, j]
+                        look[L_XB + j], look[L_FB + j] = x_new[j], K[last, j]
             for j in range(n):
                 x[j] = x_new[j]
             t = t_new

@@ -173,6 +173,8 @@ class GripperPlant:
         self._kstats = np.zeros(dirk.N_STATS, dtype=np.int64)
         self.stats = {"substeps_for_stability": 0}
         self._h = np.zeros(2)          # the kernel's step to try next, last contact direction
+        self._look = np.zeros(dirk.N_LOOK)      # the integrator's last step when it runs ahead (free steps)
+        self._pending = []             # events it found past the clock: released as the clock passes them
         self._setup_method()
         self._ev = np.zeros((EVENT_CAPACITY, 3))
         self._n_ev = np.zeros(1, dtype=np.int64)
@@ -215,6 +217,9 @@ class GripperPlant:
         self._ctl[dirk.K_EVENTS] = 1.0
         self._ctl[dirk.K_HULL_SLACK] = HULL_SLACK
         self._ctl[dirk.K_ERR_EXPONENT] = -1.0 / (order + 1) if order else 0.0
+        # free steps: the reduced-order finger's steps go past the communication points (dense output). The pymunk
+        # finger moves the state between its coupling steps, so its chambers' steps end at each of them.
+        self._ctl[dirk.K_DENSE] = 1.0 if num.method == "esdirk3" and self.finger.kind == "rom" else 0.0
 
     def initial_state(self):
         """Both chambers vented at atmospheric pressure and temperature, finger open at rest."""
@@ -229,6 +234,7 @@ class GripperPlant:
     def set_input(self, name, value):
         """Command a valve, or the supply (0..1), from the current time on."""
         if self._command(self.time, name, value):
+            self._restart()
             self._refresh()
 
     def set_inputs(self, names, values):
@@ -236,7 +242,18 @@ class GripperPlant:
         for name, value in zip(names, values):
             changed = self._command(self.time, name, value) or changed
         if changed:
+            self._restart()
             self._refresh()
+
+    def _restart(self):
+        """An input changed now: the steps the integrator took past the clock held the old inputs. Forget them and
+        their events; the next step starts from the state now. Pad contact crossings alternate, so the last one's
+        direction before the first forgotten one is the opposite of it."""
+        self._look[dirk.L_VALID] = 0.0
+        contacts = [d for _, kind, d in self._pending if kind == dirk.EV_CONTACT]
+        if contacts:
+            self._h[1] = -contacts[0]
+        self._pending = []
 
     def _command(self, t, name, value):
         """Record a command at t; True if it changed the input."""
@@ -343,8 +360,8 @@ class GripperPlant:
             status, k = stepper.plant_steps(t_starts[done:], hs[done:], self.x, self._y_open, self._e_coil, self._H_t,
                                             self._H_u, self._H_n, self._VP, self._tau, self._motor, self._env2,
                                             self.prm, A, b, bhat, c, self._ctl, self._atol, ev, n_ev, self._kstats,
-                                            self._h, seg, buf, pts, self._k_out, outs[done:])
-            rows_events = ev[:n_ev[0]].copy()
+                                            self._h, self._look, seg, buf, pts, self._k_out, outs[done:])
+            rows_events = ev[:n_ev[0]].tolist()
             ends = t_starts[done:done + k] + hs[done:done + k]
             rows = self._rows_from(outs[done:done + k], ends, rows_events, names)
             if done == 0:
@@ -355,7 +372,7 @@ class GripperPlant:
             if status == stepper.FAIL_CAPACITY:
                 t0 = float(t_starts[done])
                 self._scratch = stepper.scratch(2 * seg.shape[0] + 8 * int(self._H_n.sum())
-                                                + self._pwm_edges(t0, t0 + float(hs[done])))
+                                                + self._pwm_edges(t0, t0 + float(hs[done]) + self._ctl[dirk.K_H_MAX]))
                 continue
             if status != dirk.OK:
                 t0 = float(t_starts[done])
@@ -367,12 +384,16 @@ class GripperPlant:
         return out_rows
 
     def _rows_from(self, outs, ends, events, names):
-        """get_outputs(names) rows from the kernel's output rows at the step ends, the events taken in order: the
-        same values as :meth:`_outputs_list` after each step, a column at a time."""
+        """get_outputs(names) rows from the kernel's output rows at the step ends, the events taken in order (those
+        pending from earlier steps first; those past the last end stay pending): the same values as
+        :meth:`_outputs_list` after each step, a column at a time."""
         n, pos = len(ends), self._pos
         timing = {"left_open_time": np.empty(n), "contact_time": np.empty(n)}
+        events = self._pending + [tuple(e) for e in events]
+        due = [e for e in events if e[0] <= ends[-1]]
+        self._pending = events[len(due):]
         row = 0
-        for te, kind, direction in events:          # an event at te shows from the first step ending at or after it
+        for te, kind, direction in due:             # an event at te shows from the first step ending at or after it
             upto = int(np.searchsorted(ends, te, side="left"))
             timing["left_open_time"][row:upto], timing["contact_time"][row:upto] = self.left_open_time, self.contact_time
             row = max(row, upto)
@@ -417,15 +438,24 @@ class GripperPlant:
             status = stepper.plant_step(t0, t1, self.x, self._y_open, self._e_coil, self._H_t, self._H_u,
                                         self._H_n, self._VP, self._tau, self._motor, self._env2, self.prm, A, b,
                                         bhat, c, self._ctl, self._atol, self._ev, self._n_ev, self._kstats, self._h,
-                                        seg, buf, pts, self._k_out)
+                                        self._look, seg, buf, pts, self._k_out)
             if status != stepper.FAIL_CAPACITY:
                 break
-            self._scratch = stepper.scratch(2 * seg.shape[0] + 8 * int(self._H_n.sum()) + self._pwm_edges(t0, t1))
-        if self._n_ev[0]:
-            self._take_events(self._ev[:self._n_ev[0]])
+            self._scratch = stepper.scratch(2 * seg.shape[0] + 8 * int(self._H_n.sum())
+                                            + self._pwm_edges(t0, t1 + self._ctl[dirk.K_H_MAX]))
+        if self._n_ev[0] or self._pending:
+            self._pending += [tuple(r) for r in self._ev[:self._n_ev[0]].tolist()]
+            self._release_events(t1)
         self._values = None
         if status != dirk.OK:
             raise PlantNumericalError(self._failure(status, t0, t1))
+
+    def _release_events(self, t):
+        """Record the pending events up to time t (s); later ones stay pending."""
+        due = [e for e in self._pending if e[0] <= t]
+        if due:
+            self._pending = self._pending[len(due):]
+            self._take_events(due)
 
     def _pwm_edges(self, t0, t1):
         return sum(int(2 * (t1 - t0) * v.pwm_frequency) + 4 for v in self.params.valves if v.drive == "pwm")
@@ -461,8 +491,9 @@ class GripperPlant:
         n_ev = np.zeros(1, dtype=np.int64)
         A, b, bhat, c = self._tab
         status = dirk.advance(self.x, self.time, seg, self._tau, self.prm, A, b, bhat, c, ctl, self._atol, t_out,
-                              x_out, ev, n_ev, self._kstats, self._h)
+                              x_out, ev, n_ev, self._kstats, self._h, np.zeros(dirk.N_LOOK))
         self._take_events(ev[:n_ev[0]])
+        self._look[dirk.L_VALID] = 0.0          # x is the end of a step
         if status != dirk.OK:
             raise PlantNumericalError(self._failure(status, self.time, t_end))
         buf, pts = stepper.finish_scratch(self.time, t_end, self._H_n, self.params.valves)
@@ -644,15 +675,17 @@ class GripperPlant:
         if not self.finger.can_roll_back:
             raise NotImplementedError(f"the {self.finger.kind} finger cannot be rolled back bit-exactly")
         arrays = (self.x, self._y_open, self._e_coil, self._H_t, self._H_u, self._H_n, self._kstats, self._h,
-                  self._k_out)
-        return (self.time, tuple(a.copy() for a in arrays), dict(self.stats), list(self.events), self.left_open_time,
-                self.contact_time, self._armed, self.finger.get_state())
+                  self._look, self._k_out)
+        return (self.time, tuple(a.copy() for a in arrays), dict(self.stats), list(self.events), list(self._pending),
+                self.left_open_time, self.contact_time, self._armed, self.finger.get_state())
 
     def set_state(self, state):
-        self.time, arrays, stats, events, self.left_open_time, self.contact_time, self._armed, finger = state
-        (self.x, self._y_open, self._e_coil, self._H_t, self._H_u, self._H_n, self._kstats, self._h,
+        (self.time, arrays, stats, events, pending, self.left_open_time, self.contact_time, self._armed,
+         finger) = state
+        (self.x, self._y_open, self._e_coil, self._H_t, self._H_u, self._H_n, self._kstats, self._h, self._look,
          self._k_out) = (a.copy() for a in arrays)
         self.stats = dict(stats)
         self.events = list(events)
+        self._pending = list(pending)
         self.finger.set_state(finger)
         self._values = None

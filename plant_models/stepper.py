@@ -15,7 +15,8 @@ import numpy as np
 
 from plant_models import lumped
 from plant_models.chamber import RATES
-from plant_models.dirk import (OK, S_MOTOR, S_PSUP, S_TA, S_TARGET, S_TB, S_Y0, SEG_COLS, advance)
+from plant_models.dirk import (K_DENSE, K_H_MAX, L_FA, L_FB, L_TA, L_TB, L_VALID, L_XA, L_XB, OK, S_MOTOR, S_PSUP,
+                               S_TA, S_TARGET, S_TB, S_Y0, SEG_COLS, _hermite_state, advance)
 from plant_models.jit import kernel
 from plant_models.valve import (V_DEAD, V_POWER, breaks, coil, energy, forget, max_breaks, opening, relax, seat_time,
                                 target)
@@ -112,30 +113,61 @@ def build_segments(t0, t1, y0, H_t, H_u, H_n, VP, motor, env2, seg, buf, pts):
 
 @kernel
 def plant_step(t0, t1, x, y_open, e_coil, H_t, H_u, H_n, VP, tau, motor, env2, prm, A, b, bhat, c, ctl, atol,
-               ev, n_ev, stats, hstate, seg, buf, pts, out):
+               ev, n_ev, stats, hstate, look, seg, buf, pts, out):
     """Advance the plant from t0 to t1 (see the module docstring). ``out``: the model's outputs (lumped.OUTPUT) then
     the four openings, the coil energy (J) and the coil power (W), at t1. Returns dirk's status, or FAIL_CAPACITY
-    (nothing changed: grow ``seg``/``buf``/``pts`` and call again)."""
-    rows = build_segments(t0, t1, y_open, H_t, H_u, H_n, VP, motor, env2, seg, buf, pts)
-    if rows < 0 or not _fits(t0, t1, H_n, VP, buf, pts):
+    (nothing changed: grow ``seg``/``buf``/``pts`` and call again).
+
+    With ``ctl[K_DENSE]`` (free steps) the integration is not cut at t1: its steps go their own way over the inputs
+    as they stand, up to ``h_max`` past t1, and ``x`` at t1 is interpolated in the step that holds it (cubic
+    Hermite). That step is kept in ``look`` (dirk.L_*); the next call starts from its end, or, if it reaches past
+    that call's t1 too, only interpolates. The caller clears ``look[L_VALID]`` when an input changes: the steps past
+    t1 assumed the inputs held, so the next call starts from ``x`` at t1 again. Events of the steps past t1 are
+    logged too; the caller releases them when the clock passes them."""
+    if ctl[K_DENSE] > 0.0 and look[L_VALID] > 0.0 and look[L_TB] >= t1:
+        if not _fits(t0, t1, H_n, VP, buf, pts):
+            return FAIL_CAPACITY
+        _interpolate(look, t1, x)
+        return finish_step(t0, t1, x, y_open, e_coil, H_t, H_u, H_n, VP, motor, env2, prm, buf, pts, out)
+    t_end = t1 + ctl[K_H_MAX] if ctl[K_DENSE] > 0.0 else t1
+    rows = build_segments(t0, t_end, y_open, H_t, H_u, H_n, VP, motor, env2, seg, buf, pts)
+    if rows < 0 or not _fits(t0, t_end, H_n, VP, buf, pts):
         return FAIL_CAPACITY
     t_out = np.empty(1)
     t_out[0] = t1
     x_out = np.empty((1, x.shape[0]))
-    status = advance(x, t0, seg[:rows], tau, prm, A, b, bhat, c, ctl, atol, t_out, x_out, ev, n_ev, stats, hstate)
+    if ctl[K_DENSE] > 0.0:
+        t_s, x_s = t0, x.copy()
+        if look[L_VALID] > 0.0:                      # go on from the end of the last step
+            t_s, x_s = look[L_TB], look[L_XB:L_XB + x.shape[0]].copy()
+        status = advance(x_s, t_s, seg[:rows], tau, prm, A, b, bhat, c, ctl, atol, t_out, x_out, ev, n_ev, stats,
+                         hstate, look)
+        x[:] = x_out[0]
+    else:
+        status = advance(x, t0, seg[:rows], tau, prm, A, b, bhat, c, ctl, atol, t_out, x_out, ev, n_ev, stats,
+                         hstate, look)
     if status != OK:
         return status
     return finish_step(t0, t1, x, y_open, e_coil, H_t, H_u, H_n, VP, motor, env2, prm, buf, pts, out)
 
 
+@kernel(inline=True)
+def _interpolate(look, t, x):
+    """The state at t inside the step kept in ``look`` (dirk.L_*) into ``x``."""
+    n = x.shape[0]
+    h = look[L_TB] - look[L_TA]
+    _hermite_state((t - look[L_TA]) / h, h, look[L_XA:L_XA + n], look[L_FA:L_FA + n], look[L_XB:L_XB + n],
+                   look[L_FB:L_FB + n], x)
+
+
 @kernel
 def plant_steps(t_starts, hs, x, y_open, e_coil, H_t, H_u, H_n, VP, tau, motor, env2, prm, A, b, bhat, c, ctl, atol,
-                ev, n_ev, stats, hstate, seg, buf, pts, out, outs):
+                ev, n_ev, stats, hstate, look, seg, buf, pts, out, outs):
     """``plant_step`` over consecutive steps (t_starts[k], t_starts[k] + hs[k]), each step's outputs into row k of
     ``outs``: the same arithmetic as one call per step. Returns (status, steps done)."""
     for k in range(t_starts.shape[0]):
         status = plant_step(t_starts[k], t_starts[k] + hs[k], x, y_open, e_coil, H_t, H_u, H_n, VP, tau, motor, env2,
-                            prm, A, b, bhat, c, ctl, atol, ev, n_ev, stats, hstate, seg, buf, pts, out)
+                            prm, A, b, bhat, c, ctl, atol, ev, n_ev, stats, hstate, look, seg, buf, pts, out)
         if status != OK:
             return status, k
         outs[k, :] = out
