@@ -123,3 +123,53 @@ def test_the_scene_in_spans_records_what_point_by_point_stepping_records(demo, m
     for name, (_, values) in points.columns.items():
         assert np.array_equal(spans.columns[name][1], values), name
     assert spans.summary["snap"] == points.summary["snap"]
+
+
+def _stepped(h, rtol=1e-6, free=True, duration=0.6):
+    """The demo's commands on a GripperPlant stepped at communication step h (s): (end times, rows of chamber
+    pressure, gap and onset, kernel steps so far after each), and the plant. ``free=False``: every step ends at a
+    communication point, as before free steps."""
+    from plant_models import dirk
+    from plant_models.gripper import Numerics
+
+    plant = GripperPlant(GripperParams(), Numerics(rtol=rtol))
+    if not free:
+        plant._ctl[dirk.K_DENSE] = 0.0
+    at = {round(tc / h): cmds for tc, cmds in DEMO_COMMANDS.items()}
+    rows, steps = [], []
+    for k in range(round(duration / h)):
+        for name, value in at.get(k, {}).items():
+            plant.set_input(name, value)
+        plant.do_step(k * h, h)
+        rows.append(plant.get_outputs(["chamber_pressure", "finger_gap", "left_open_time"]))
+        steps.append(plant.statistics()["steps"])
+    return (np.arange(1, len(rows) + 1) * h, np.array(rows), np.array(steps)), plant
+
+
+def test_a_hold_steps_past_the_communication_points_at_no_cost_in_accuracy():
+    # The integrator's steps go their own way across the communication points (dense output): in the hold after
+    # 0.45 s, 300 points of 0.5 ms take a tenth as many steps (h_max 5 ms). Against a tight reference (rtol 1e-10,
+    # steps ending at every point) the free steps' pressure and gap errors stay within the error estimator's
+    # factor of 3 of those of steps that end at every point, at the same rtol; the three command times restart the
+    # integration from the state at the clock.
+    (t, free, steps), _ = _stepped(5e-4)
+    (_, ended, steps_ended), _ = _stepped(5e-4, free=False)
+    (_, ref, _), _ = _stepped(5e-4, rtol=1e-10, free=False)
+    hold = t > 0.45
+    assert steps[hold][-1] - steps[hold][0] <= hold.sum() / 5
+    assert steps_ended[hold][-1] - steps_ended[hold][0] == hold.sum() - 1
+    for i in (0, 1):                                   # chamber pressure, gap
+        assert np.abs(free[:, i] - ref[:, i]).max() <= 3.0 * np.abs(ended[:, i] - ref[:, i]).max()
+
+
+def test_an_event_found_past_the_clock_shows_once_the_clock_passes_it():
+    # At a 5 ms communication step the integrator finds the onset inside a step that reaches past the clock: the
+    # onset output stays -1 at every point before it and reads it at every point after. The steps do not depend
+    # on the communication grid (only the command times restart them), so the onset is the one at 0.5 ms to
+    # round-off, where steps ending at each point moved it with the grid.
+    (t, rows, _), plant = _stepped(5e-3)
+    onset = plant.left_open_time
+    assert 0.1 < onset < 0.2
+    assert np.all(rows[t < onset, 2] == -1.0) and np.all(rows[t >= onset, 2] == onset)
+    _, fine = _stepped(5e-4)
+    assert abs(fine.left_open_time - onset) < 1e-9
