@@ -49,12 +49,21 @@ def demo_trace(method="esdirk3", t_end=0.6, h=5e-4):
 
     plant = GripperPlant(numerics=Numerics(method=method, rtol=1e-6, step=5e-3 if method == "esdirk3" else h))
     names = list(plant.OUTPUTS)
-    at = {round(t / h): cmds for t, cmds in DEMO_COMMANDS.items()}
     states, outputs = [], []
+
+    def record(plant):
+        states.append(plant.x.copy())
+        outputs.append([float(v) for v in plant.get_outputs(names)])
+    step_demo_schedule(plant, t_end, h, record)
+    return np.array(states), np.array(outputs), plant.events, plant.statistics()
+
+
+def step_demo_schedule(plant, t_end, h, after_each):
+    """Step ``plant`` from 0 to ``t_end`` at h (s) under the demo's schedule, calling ``after_each(plant)`` after
+    every step."""
+    at = {round(t / h): cmds for t, cmds in DEMO_COMMANDS.items()}
     for i in range(round(t_end / h)):
         for name, value in at.get(i, {}).items():
             plant.set_input(name, value)
         plant.do_step(i * h, h)
-        states.append(plant.x.copy())
-        outputs.append([float(v) for v in plant.get_outputs(names)])
-    return np.array(states), np.array(outputs), plant.events, plant.statistics()
+        after_each(plant)

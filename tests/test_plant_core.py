@@ -11,7 +11,7 @@ from cosim.master import Master
 from cosim.run import run_scene
 from cosim.scene import load_scene
 from plant_models.gripper import GripperParams, GripperPlant
-from tests.plant_helpers import DEMO_COMMANDS
+from tests.plant_helpers import DEMO_COMMANDS, step_demo_schedule
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -135,14 +135,12 @@ def _stepped(h, rtol=1e-6, free=True, duration=0.6):
     plant = GripperPlant(GripperParams(), Numerics(rtol=rtol))
     if not free:
         plant._ctl[dirk.K_DENSE] = 0.0
-    at = {round(tc / h): cmds for tc, cmds in DEMO_COMMANDS.items()}
     rows, steps = [], []
-    for k in range(round(duration / h)):
-        for name, value in at.get(k, {}).items():
-            plant.set_input(name, value)
-        plant.do_step(k * h, h)
+
+    def record(plant):
         rows.append(plant.get_outputs(["chamber_pressure", "finger_gap", "left_open_time"]))
         steps.append(plant.statistics()["steps"])
+    step_demo_schedule(plant, duration, h, record)
     return (np.arange(1, len(rows) + 1) * h, np.array(rows), np.array(steps)), plant
 
 
