@@ -24,6 +24,9 @@ TIGHTENING = 8.0             # the replay twin's tolerance is the run's divided 
 # ...and its largest step the run's divided by TIGHTENING ** (1/3): the same factor for a third-order method's error.
 # Where the largest step, not the tolerance, sets a free-stepping run's steps (loose tolerances, the approach to pad
 # contact), a twin with the run's largest step shares the run's error and their difference misses it.
+# ...and its Newton stopping fraction the run's divided by TIGHTENING ** 2: the Newton error a stopping test relative
+# to the tolerance leaves does not follow the method's order, and at loose tolerances (rtol 1e-4) a twin at only rtol/8
+# kept enough of it to read the onset's error 5x low; at kappa/64 its Newton error is negligible against the run's.
 SDIRK2_TWIN_RTOL = 1e-8      # tolerance of the replay twin of a fixed-step (sdirk2, rk4) run
 PYMUNK_BUDGET = 0.3          # the pymunk twin may cost this fraction of the run (it runs at half steps: 2x per s)
 
@@ -83,9 +86,11 @@ class ReplayTwin:
         cpu0, wall0 = time.thread_time(), time.perf_counter()
         try:
             num = self.scene.numerics
-            step = num.step / TIGHTENING ** (1.0 / 3.0) if num.method == "esdirk3" else max(num.step, 5e-3)
+            adaptive = num.method == "esdirk3"
+            step = num.step / TIGHTENING ** (1.0 / 3.0) if adaptive else max(num.step, 5e-3)
+            kappa = (num.newton_kappa if adaptive else Numerics().newton_kappa) / TIGHTENING ** 2
             twin = GripperPlant(self.scene.params, Numerics(method="esdirk3", rtol=_twin_tolerance(num)[0],
-                                                            step=step))
+                                                            step=step, newton_kappa=kappa))
             self.x = twin.replay(self.commands, self.times)
             self.events, self.prm = twin.events, twin.prm
         except BaseException as exc:         # reported by join(), in the caller's thread

@@ -91,6 +91,7 @@ class Numerics:
     step: float = 5.0e-3         # s: the largest internal step (esdirk3), the fixed one (sdirk2, rk4)
     on_unstable: str = "refuse"  # rk4 beyond its stability limit: "refuse" or "substep"
     rtol: float = 1e-6           # esdirk3: relative error tolerance (absolute: rtol x TYPICAL); sdirk2: Newton's
+    newton_kappa: float = NEWTON_KAPPA   # esdirk3: Newton stops at an update this fraction of the error scale
     scipy_rtol: float = 1e-10
     coupling_step: float = 5e-4  # s: the operator-splitting step between the pymunk fingers and the chambers
 
@@ -212,7 +213,7 @@ class GripperPlant:
         self._ctl[dirk.K_H_MAX] = num.step
         self._ctl[dirk.K_H_MIN] = 1e-12 if adaptive else 1e-9
         self._ctl[dirk.K_H_FIXED] = num.step
-        self._ctl[dirk.K_NEWTON_KAPPA] = NEWTON_KAPPA if adaptive else 1e-3
+        self._ctl[dirk.K_NEWTON_KAPPA] = num.newton_kappa if adaptive else 1e-3
         self._ctl[dirk.K_MAX_NEWTON] = 8 if adaptive else 10
         self._ctl[dirk.K_EVENTS] = 1.0
         self._ctl[dirk.K_HULL_SLACK] = HULL_SLACK
