@@ -30,17 +30,19 @@ def reference(demo):
 def _coarser(demo, what):
     if what == "default":
         return demo
-    if what == "rtol x10":
-        return replace(demo, numerics=replace(demo.numerics, rtol=10 * demo.numerics.rtol))
+    if what.startswith("rtol x"):
+        return replace(demo, numerics=replace(demo.numerics, rtol=int(what[6:]) * demo.numerics.rtol))
     return replace(demo, macro_step=10 * demo.macro_step)           # "macro step x10": 5 ms
 
 
-@pytest.mark.parametrize("what", ["default", "rtol x10", "macro step x10"])
+@pytest.mark.parametrize("what", ["default", "rtol x10", "rtol x100", "rtol x1000", "macro step x10"])
 def test_the_estimate_is_within_a_factor_three_of_the_true_error(demo, reference, what):
     # The bound: never less than a third of the true error, nor more than three times it, for every quantity
     # the summary estimates (onset, contact, pressure, gap), at the default and at a 10x coarser setting. The true
     # error is the run against the reference; the reference's own error (the check) is far below it, so the
-    # comparison measures the run's.
+    # comparison measures the run's. At rtol 1e-4 and 1e-3 (x100, x1000) free steps share errors with a twin that
+    # is only tightened in tolerance: it read the onset's and contact time's errors 0.20 and 0.13 of their size
+    # until its largest step and Newton stopping fraction were tightened too (cosim/error_estimate.py).
     ref, floor = reference
     run = run_scene(_coarser(demo, what), progress=False)
     true = accuracy.errors(run, ref)
