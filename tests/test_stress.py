@@ -46,11 +46,13 @@ def test_hcm_stress_subset(tmp_path):
 
 
 def test_a_case_past_its_timeout_is_unstable_and_fails_the_catalogue(tmp_path):
+    # 1 ms: no case can finish in it (the child's fork and the scene's build alone take longer). A timeout near a
+    # case's run time (0.2 s, once) made this test depend on the machine's speed: free steps brought the case to 0.1 s.
     out = tmp_path / "st"
-    r = _hcm("stress", "--out", str(out), "--only", "supply 1 MPa", "--timeout", "0.2")
+    r = _hcm("stress", "--out", str(out), "--only", "supply 1 MPa", "--timeout", "0.001")
     assert r.returncode == 1
     row = next(csv.DictReader(open(out / "stress.csv")))
-    assert row["status"] == "unstable" and "did not finish within 0.2 s" in row["message"]
+    assert row["status"] == "unstable" and "did not finish within 0.001 s" in row["message"]
     assert "the catalogue FAILS" in (out / "stress.md").read_text()
 
 
