@@ -81,14 +81,14 @@ class ReplayTwin:
         self._thread = None
 
     def run(self):
-        from plant_models.gripper import GripperPlant, Numerics
+        from plant_models.gripper import NEWTON_KAPPA, GripperPlant, Numerics
 
         cpu0, wall0 = time.thread_time(), time.perf_counter()
         try:
             num = self.scene.numerics
             adaptive = num.method == "esdirk3"
             step = num.step / TIGHTENING ** (1.0 / 3.0) if adaptive else max(num.step, 5e-3)
-            kappa = (num.newton_kappa if adaptive else Numerics().newton_kappa) / TIGHTENING ** 2
+            kappa = (num.newton_kappa if adaptive else NEWTON_KAPPA) / TIGHTENING ** 2
             twin = GripperPlant(self.scene.params, Numerics(method="esdirk3", rtol=_twin_tolerance(num)[0],
                                                             step=step, newton_kappa=kappa))
             self.x = twin.replay(self.commands, self.times)

@@ -142,8 +142,9 @@ class GripperPlant:
     """The stepped plant block: inputs, do_step, outputs, whole-state get/set (see the module docstring).
 
     ``finger``: the finger plug-in (default: the reduced-order finger of ``params``). ``t0``: start time, s.
-    State: ``x`` (lumped.STATE), the valves' openings and coil energies, the command histories of the valves and the
-    supply (``plant_models.stepper``); one compiled call advances all of it per step.
+    State: ``x`` (lumped.STATE) at the plant's time, the valves' openings and coil energies, the command histories of
+    the valves and the supply (``plant_models.stepper``), and with free steps the integrator's last step, which may
+    reach past the plant's time, with the events found past it; one compiled call advances all of it per step.
     """
 
     INPUTS = INPUTS

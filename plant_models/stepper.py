@@ -1,10 +1,10 @@
 """One plant step as one kernel: the inputs as segments, the integration, the valves and the outputs.
 
 ``plant_step`` is what ``GripperPlant.do_step`` runs (one call from Python per communication step): it cuts
-``[t0, t1]`` into segments on which every input is smooth (``build_segments``: the valves' delayed commands and PWM
-edges and seating instants, the motor's switching, the supply's commands), integrates the state over them
-(``dirk.advance``), moves each valve's opening and coil energy to ``t1`` and forgets what can no longer act, and
-writes the outputs at ``t1``.
+``[t0, t1]`` (with free steps, ``[t0, t1 + h_max]``: see ``plant_step``) into segments on which every input is smooth
+(``build_segments``: the valves' delayed commands and PWM edges and seating instants, the motor's switching, the
+supply's commands), integrates the state over them (``dirk.advance``), moves each valve's opening and coil energy to
+``t1`` and forgets what can no longer act, and writes the outputs at ``t1``.
 
 Command histories: arrays ``H_t``, ``H_u`` (rows: the four valves, then the supply) with counts ``H_n``; parameters:
 ``VP`` (a valve's row per ``valve.pack``), ``VP_SUP`` (the supply's: no delay, proportional), ``motor`` (force,
@@ -142,7 +142,8 @@ def plant_step(t0, t1, x, y_open, e_coil, H_t, H_u, H_n, VP, tau, motor, env2, p
             t_s, x_s = look[L_TB], look[L_XB:L_XB + x.shape[0]].copy()
         status = advance(x_s, t_s, seg[:rows], tau, prm, A, b, bhat, c, ctl, atol, t_out, x_out, ev, n_ev, stats,
                          hstate, look)
-        x[:] = x_out[0]
+        if status == OK:
+            x[:] = x_out[0]
     else:
         status = advance(x, t0, seg[:rows], tau, prm, A, b, bhat, c, ctl, atol, t_out, x_out, ev, n_ev, stats,
                          hstate, look)
