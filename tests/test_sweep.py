@@ -125,9 +125,12 @@ def test_local_cluster_sweep_records_a_failed_sample_and_goes_on(tmp_path):
 
 
 def test_an_interrupted_sweep_resumes_without_redoing_finished_samples(tmp_path):
+    # 24 samples of a 0.2 s scene, interrupted once two are journaled: with 6, the other four (tens of ms each) could
+    # finish before the signal arrived, which then met the results being written
+    n = 24
     scene = short_snap_scene(tmp_path)
     out = tmp_path / "sw"
-    args = ["sweep", str(scene), "--param", "chamber.dead_volume_cm3=uniform:3.5:6.5", "--samples", "6",
+    args = ["sweep", str(scene), "--param", "chamber.dead_volume_cm3=uniform:3.5:6.5", "--samples", str(n),
             "--seed", "11", "--workers", "1", "--no-progress", "--out", str(out)]
     proc = subprocess.Popen([sys.executable, "-m", "cosim.cli", *args], cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
@@ -146,20 +149,54 @@ def test_an_interrupted_sweep_resumes_without_redoing_finished_samples(tmp_path)
     assert proc.returncode == 130 and "rerun the same command to resume" in err
     assert not out.exists()
     before = {json.loads(line)["index"]: json.loads(line) for line in samples.read_text().splitlines()}
-    assert 2 <= len(before) < 6
+    assert 2 <= len(before) < n
     r = _hcm(*args)
     assert r.returncode == 0, r.stderr
-    assert f"resuming: {len(before)} of 6" in r.stderr
+    assert f"resuming: {len(before)} of {n}" in r.stderr
     rows = _rows(out)
-    assert len(rows) == 6 and all(row["status"] == "ok" for row in rows)
+    assert len(rows) == n and all(row["status"] == "ok" for row in rows)
     for row in rows:
         i = int(row["index"])
         if i in before:        # kept, not redone: the same worker process and finishing time as before
             assert (row["worker"], row["finished_utc"]) == (before[i]["worker"], before[i]["finished_utc"])
-    plan = sweep.make_plan([sweep.parse_param(args[3])], samples=6, seed=11)
+    plan = sweep.make_plan([sweep.parse_param(args[3])], samples=n, seed=11)
     assert [float(row["chamber.dead_volume_cm3"]) for row in rows] == \
-        [plan.values(i)["chamber.dead_volume_cm3"] for i in range(6)]
+        [plan.values(i)["chamber.dead_volume_cm3"] for i in range(n)]
     assert not journal_path(out).exists()
+
+
+def test_a_sweep_interrupted_while_its_results_are_written_keeps_its_samples(tmp_path, monkeypatch, capsys):
+    # Ctrl-C after the last sample, while the results are written: the half-written folder goes, the journal with
+    # every sample stays, the user is told to rerun, and the rerun writes the results without running a sample.
+    # In process, the samples run here (no cluster).
+    from cosim import cli, sweep_cluster, sweep_report
+
+    def run_here(client, scene_path, plan, journal, progress=None):
+        for i in range(plan.samples):
+            if i not in journal.done:
+                scene, row = sweep.build_sample(scene_path, plan, i)
+                journal.record(sweep.run_sample(scene, row))
+        return 0.0
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    scene = short_snap_scene(tmp_path)
+    out = tmp_path / "sw"
+    args = ["sweep", str(scene), "--param", "chamber.dead_volume_cm3=uniform:3.5:6.5", "--samples", "3",
+            "--seed", "11", "--workers", "1", "--no-progress", "--out", str(out)]
+    monkeypatch.setattr(sweep_cluster, "client_for", lambda scheduler, workers: (None, None))
+    monkeypatch.setattr(sweep_cluster, "run", run_here)
+    monkeypatch.setattr(sweep_report, "write_csv", interrupted)
+    assert cli.main(args) == 130
+    err = capsys.readouterr().err
+    assert "interrupted: 3 of 3 samples are kept" in err and "rerun the same command to resume" in err
+    assert not out.exists() and len((journal_path(out) / "samples.jsonl").read_text().splitlines()) == 3
+    monkeypatch.undo()
+    monkeypatch.setattr(sweep_cluster, "run", lambda *a, **k: pytest.fail("a finished sample was run again"))
+    assert cli.main(args) == 0
+    assert "resuming: 3 of 3" in capsys.readouterr().err
+    assert len(_rows(out)) == 3 and not journal_path(out).exists()
 
 
 def test_another_sweeps_journal_is_never_resumed_nor_removed(tmp_path):

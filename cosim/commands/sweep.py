@@ -73,11 +73,7 @@ def main(args):
     except BaseException as exc:
         if bar is not None:
             bar.close()
-        if not journal.done:
-            journal.remove()                    # nothing to resume: leave nothing behind
-        elif isinstance(exc, KeyboardInterrupt):
-            print(f"interrupted: {len(journal.done)} of {plan.samples} samples are kept in {journal.path}; rerun "
-                  f"the same command to resume", file=sys.stderr)
+        _stopped(journal, plan, exc)
         raise
     finally:
         journal.close()
@@ -86,18 +82,33 @@ def main(args):
         bar.close()
     rows = sweep_report.rows_in_order(plan, journal.done)
     failed = sum(r["status"] != "ok" for r in rows)
-    with target.writing() as folder:
-        sweep_report.write_csv(folder / "results.csv", plan, rows)
-        sweep_report.write_parquet(folder / "results.parquet", plan, rows)
-        sweep_report.plot(folder / "sweep.png", scene, plan, rows)
-        write_json(folder / "sweep.json", {
-            "scene": str(scene.path), "command": command, "samples": plan.samples, "failed": failed,
-            "seed": plan.seed, "kind": "monte carlo" if plan.monte_carlo else "grid",
-            "params": [{"key": p.key, "spec": p.text} for p in plan.params],
-            "scheduler": args.scheduler or "local", "wall_time_s": wall})
+    try:
+        with target.writing() as folder:
+            sweep_report.write_csv(folder / "results.csv", plan, rows)
+            sweep_report.write_parquet(folder / "results.parquet", plan, rows)
+            sweep_report.plot(folder / "sweep.png", scene, plan, rows)
+            write_json(folder / "sweep.json", {
+                "scene": str(scene.path), "command": command, "samples": plan.samples, "failed": failed,
+                "seed": plan.seed, "kind": "monte carlo" if plan.monte_carlo else "grid",
+                "params": [{"key": p.key, "spec": p.text} for p in plan.params],
+                "scheduler": args.scheduler or "local", "wall_time_s": wall})
+    except BaseException as exc:        # the half-written folder is gone (target.writing); the samples are kept
+        _stopped(journal, plan, exc)
+        raise
     journal.remove()
     print(f"{scene.name}: {plan.samples} samples, {failed} failed; results in {args.out}")
     return 0
+
+
+def _stopped(journal, plan, exc):
+    """The sweep stops on ``exc``: a journal with nothing in it is removed (nothing to resume, nothing left behind);
+    one with samples is kept, and on Ctrl-C (or SIGTERM) the user is told how to resume, whether the samples were
+    still running or the results being written."""
+    if not journal.done:
+        journal.remove()
+    elif isinstance(exc, KeyboardInterrupt):
+        print(f"interrupted: {len(journal.done)} of {plan.samples} samples are kept in {journal.path}; rerun "
+              f"the same command to resume", file=sys.stderr)
 
 
 def _shut(client, cluster):
