@@ -391,9 +391,7 @@ class GripperPlant:
         :meth:`_outputs_list` after each step, a column at a time."""
         n, pos = len(ends), self._pos
         timing = {"left_open_time": np.empty(n), "contact_time": np.empty(n)}
-        events = self._pending + [tuple(e) for e in events]
-        due = [e for e in events if e[0] <= ends[-1]]
-        self._pending = events[len(due):]
+        due = self._due_events(events, ends[-1])
         row = 0
         for te, kind, direction in due:             # an event at te shows from the first step ending at or after it
             upto = int(np.searchsorted(ends, te, side="left"))
@@ -446,18 +444,18 @@ class GripperPlant:
             self._scratch = stepper.scratch(2 * seg.shape[0] + 8 * int(self._H_n.sum())
                                             + self._pwm_edges(t0, t1 + self._ctl[dirk.K_H_MAX]))
         if self._n_ev[0] or self._pending:
-            self._pending += [tuple(r) for r in self._ev[:self._n_ev[0]].tolist()]
-            self._release_events(t1)
+            self._take_events(self._due_events(self._ev[:self._n_ev[0]].tolist(), t1))
         self._values = None
         if status != dirk.OK:
             raise PlantNumericalError(self._failure(status, t0, t1))
 
-    def _release_events(self, t):
-        """Record the pending events up to time t (s); later ones stay pending."""
-        due = [e for e in self._pending if e[0] <= t]
-        if due:
-            self._pending = self._pending[len(due):]
-            self._take_events(due)
+    def _due_events(self, found, t):
+        """The pending events and those just ``found`` (rows t, kind, direction; both in time order, the found ones
+        later) up to time t (s), in order; the later ones stay pending."""
+        events = self._pending + [tuple(e) for e in found]
+        due = [e for e in events if e[0] <= t]
+        self._pending = events[len(due):]
+        return due
 
     def _pwm_edges(self, t0, t1):
         return sum(int(2 * (t1 - t0) * v.pwm_frequency) + 4 for v in self.params.valves if v.drive == "pwm")
