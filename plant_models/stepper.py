@@ -137,9 +137,10 @@ def plant_step(t0, t1, x, y_open, e_coil, H_t, H_u, H_n, VP, tau, motor, env2, p
     t_out[0] = t1
     x_out = np.empty((1, x.shape[0]))
     if ctl[K_DENSE] > 0.0:
-        t_s, x_s = t0, x.copy()
         if look[L_VALID] > 0.0:                      # go on from the end of the last step
             t_s, x_s = look[L_TB], look[L_XB:L_XB + x.shape[0]].copy()
+        else:
+            t_s, x_s = t0, x.copy()
         status = advance(x_s, t_s, seg[:rows], tau, prm, A, b, bhat, c, ctl, atol, t_out, x_out, ev, n_ev, stats,
                          hstate, look)
         if status == OK:
