@@ -8,6 +8,17 @@ factor of the whole run (``sim_time_s / wall``), and this checkout's own breakdo
 (``startup_s``, ``simulate_s``, ``error_estimate_s``, ``output_s``) with the simulation plus error estimate as a
 factor of real time.
 
+The simulation plus error estimate is also timed side by side, in process: ``run_scene(scene)`` in a fresh
+interpreter of each tree (what a script or a tuning loop waits for on its first run: the plant's building, the
+compiled kernels' loading, the run and its error estimate; no CLI, no output), alternating, best of ``--repeat``.
+
+Issue 8's targets are absolute times "on a quiet 2-core machine", beside the times it measured there ("today":
+the demo 2.6 s, its simulation 0.54 s and error twin 1.0 s, can_grasp_release 8.3 s, pick_tape 5.0 s, the suite
+112 s). This host may be slower or faster than that one, so each target is also printed as the speed-up over the
+baseline it asks for (today / target: the demo's whole run 2.6x, its simulation + estimate 77x, can_grasp_release
+6.9x, pick_tape 2.6x, the suite 1.24x) beside the speed-up measured here against the same baseline, side by side.
+That reading assumes the host scales both trees alike; the absolute figures are printed too.
+
 Then the plant's compiled kernel against its plain-Python reference (``HCM_KERNEL=python``): the same plant run,
 the demo's commands at its 0.5 ms communication step, in two fresh interpreters, best of ``--repeat``, and their
 ratio. The kernels' first compilation is not timed: every tree is warmed once first (the on-disk cache).
@@ -29,6 +40,22 @@ ROOT = Path(__file__).resolve().parents[1]
 SCENES = ("pneumatic_snap", "can_grasp_release", "pneumatic_pick_tape")
 TARGETS = {"pneumatic_snap": "whole run <= 1.0 s; simulation + error estimate >= 30x real time",
            "can_grasp_release": "whole run >= 3x real time", "pneumatic_pick_tape": "whole run >= 1.5x real time"}
+
+# issue 8's figures on its machine: what the baseline took there ("today"), s, and what each target allows there, s
+TODAY_WHOLE = {"pneumatic_snap": 2.6, "can_grasp_release": 8.3, "pneumatic_pick_tape": 5.0}
+TARGET_WHOLE = {"pneumatic_snap": 1.0, "can_grasp_release": 3.6 / 3.0, "pneumatic_pick_tape": 2.9 / 1.5}
+TODAY_SIM_ESTIMATE = {"pneumatic_snap": 0.54 + 1.0}         # its simulation and its half-step error twin
+TARGET_SIM_ESTIMATE = {"pneumatic_snap": 0.6 / 30.0}
+TODAY_SUITE, TARGET_SUITE = 112.0, 90.0
+
+
+def needed(today, target):
+    """The speed-up over the baseline a target asks for, read off the issue's own figures."""
+    return today / target
+
+
+def verdict(measured, need):
+    return f"{measured:.2f}x against {need:.2f}x needed: {'met' if measured >= need else 'not met'}"
 
 
 def unpack(rev, into):
@@ -90,6 +117,26 @@ def kernel_time(kernel, repeat):
     return float(cpu), int(steps)
 
 
+IN_PROCESS = """
+import sys, time
+from cosim.scene import load_scene
+from cosim.run import run_scene
+scene = load_scene(sys.argv[1])
+start = time.perf_counter()
+run_scene(scene, progress=False)
+print(time.perf_counter() - start)
+"""
+
+
+def in_process_time(tree, scene):
+    """Wall s of ``run_scene`` (the simulation and its error estimate) on its first call in a fresh interpreter."""
+    done = subprocess.run([sys.executable, "-c", IN_PROCESS, str(tree / "scenes" / f"{scene}.toml")],
+                          capture_output=True, text=True, cwd=str(tree), env=user_env(tree), timeout=1200)
+    if done.returncode != 0:
+        raise SystemExit(f"{tree} {scene} in process: exit {done.returncode}: {done.stderr.strip()}")
+    return float(done.stdout.split()[-1])
+
+
 def measure_scene(trees, scene, tmp, repeat):
     """One scene's figures: whole-command wall times per tree (alternating), and this checkout's breakdown."""
     for name, tree in trees.items():                     # warm each tree's caches (numba, files)
@@ -103,10 +150,16 @@ def measure_scene(trees, scene, tmp, repeat):
             if name == "this":
                 summaries.append(summary)
     runs = [s["run"] for s in summaries]
+    in_process = {name: [] for name in trees}
+    if scene in TODAY_SIM_ESTIMATE:
+        for _ in range(repeat):
+            for name, tree in trees.items():
+                in_process[name].append(in_process_time(tree, scene))
     return dict(scene=scene, sim=runs[0]["sim_time_s"], best={n: min(w) for n, w in walls.items()},
                 median={n: statistics.median(w) for n, w in walls.items()},
                 fastest=min(runs, key=lambda r: r["wall_time_s"]),
                 inner=min(r["simulate_s"] + r["error_estimate_s"] for r in runs),
+                in_process={n: min(w) for n, w in in_process.items() if w},
                 estimate="error_estimate" in summaries[0]["numerics"])
 
 
@@ -127,9 +180,20 @@ def report_scene(m, baseline):
     lines.append(f"  this run's breakdown (fastest): startup {fastest['startup_s']:.3f} s, simulate "
                  f"{fastest['simulate_s']:.3f} s, {estimate}, output {fastest['output_s']:.3f} s; simulation + "
                  f"error estimate, best of the runs, {inner:.3f} s = {sim / inner:.1f}x real time")
-    row = (f"| {m['scene']} | {sim:.2f} | {best['baseline']:.2f} / {med['baseline']:.2f} | {best['this']:.2f} / "
+    scene = m["scene"]
+    need = needed(TODAY_WHOLE[scene], TARGET_WHOLE[scene])
+    checks = [f"whole run {verdict(best['baseline'] / best['this'], need)}"]
+    inp = m["in_process"]
+    if inp:
+        lines.append(f"  simulation + error estimate in process (run_scene, first call in a fresh interpreter, best): "
+                     f"baseline {inp['baseline']:.3f} s, this {inp['this']:.3f} s = {sim / inp['this']:.1f}x real "
+                     f"time")
+        need = needed(TODAY_SIM_ESTIMATE[scene], TARGET_SIM_ESTIMATE[scene])
+        checks.append(f"simulation + error estimate {verdict(inp['baseline'] / inp['this'], need)}")
+    lines.append(f"  the target as a speed-up over the baseline (issue 8's today / target): {'; '.join(checks)}")
+    row = (f"| {scene} | {sim:.2f} | {best['baseline']:.2f} / {med['baseline']:.2f} | {best['this']:.2f} / "
            f"{med['this']:.2f} | {best['baseline'] / best['this']:.1f}x | {sim / best['this']:.2f}x | "
-           f"{sim / inner:.1f}x | {share_cell} | {TARGETS.get(m['scene'], '-')} |")
+           f"{sim / inner:.1f}x | {share_cell} | {TARGETS.get(scene, '-')} | {'; '.join(checks)} |")
     return lines, row
 
 
@@ -204,12 +268,14 @@ def main():
             say()
             say(f"test suite: baseline {walls['baseline']:.0f} s ({suites['baseline'][1]}), this "
                 f"{walls['this']:.0f} s ({suites['this'][1]}); ratio this / baseline "
-                f"{walls['this'] / walls['baseline']:.2f} (target <= 90 s on a quiet machine)")
+                f"{walls['this'] / walls['baseline']:.2f} (target <= 90 s on a quiet machine; as a speed-up over "
+                f"the baseline: {verdict(walls['baseline'] / walls['this'], needed(TODAY_SUITE, TARGET_SUITE))})")
         say(f"load average {os.getloadavg()[0]:.2f} at the end")
     if args.write_docs:
         table = ["| scene | simulated s | baseline whole command s (best / median) | this (best / median) | "
                  "speed-up (best) | whole run x real time | simulation + error estimate x real time | "
-                 "error estimate / simulation | target |", "|---|---|---|---|---|---|---|---|---|", *rows]
+                 "error estimate / simulation | target | the target as a speed-up over the baseline |",
+                 "|---|---|---|---|---|---|---|---|---|---|", *rows]
         write_docs("\n".join([head, "", *table, "", "```", *out, "```"]))
 
 
