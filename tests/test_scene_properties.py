@@ -5,11 +5,16 @@ Hypothesis picks a key of the schema (every key of every section, the valves and
 TOML type: integers and floats (NaN, infinities, the bounds and just beyond them), strings, booleans, arrays, dates.
 An accepted rom scene is also stepped once, so that an accepted value cannot crash the plant (a
 PlantNumericalError, which the CLI reports as exit 3, is a clean outcome too).
+
+The draws are the same on every run (``derandomize``): a suite run, and so CI, can only fail on a change, not on a
+draw no earlier run made. ``HCM_HYPOTHESIS_EXPLORE=1`` draws new examples (and keeps what fails in Hypothesis's
+database), to look for new edge cases on purpose.
 """
 
 import datetime
 import json
 import math
+import os
 import tomllib
 from pathlib import Path
 
@@ -104,7 +109,8 @@ def with_value(section, name, value):
     return data
 
 
-@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture],
+          derandomize=not os.environ.get("HCM_HYPOTHESIS_EXPLORE"))
 @given(st.sampled_from(KEYS).flatmap(lambda k: st.tuples(st.just(k), values_for(k[2]))))
 def test_any_value_of_any_key_is_accepted_in_range_or_refused_naming_the_key(tmp_path_factory, case):
     (section, name, key), value = case
