@@ -665,8 +665,13 @@ class GripperPlant:
 
     # ---- statistics and state ----------------------------------------------------------------------------------
     def statistics(self):
-        """How the integration went so far: the kernel's counters and the finger's."""
+        """How the integration went so far: the kernel's counters and the finger's. ``events``: the finger events
+        recorded (``self.events``); ``events_located``: those the integrator located, which with free steps also
+        counts the ones on steps past the clock that an input change then dropped (as steps and Newton iterations
+        count those steps: they were computed)."""
         out = {name: int(v) for name, v in zip(dirk.STAT_NAMES, self._kstats)}
+        out["events_located"] = out.pop("events")
+        out["events"] = len(self.events)
         out.update(self.stats)
         out.update(getattr(self.finger, "stats", {}))
         return out

@@ -160,14 +160,62 @@ def test_a_hold_steps_past_the_communication_points_at_no_cost_in_accuracy():
         assert np.abs(free[:, i] - ref[:, i]).max() <= 3.0 * np.abs(ended[:, i] - ref[:, i]).max()
 
 
-def test_an_event_found_past_the_clock_shows_once_the_clock_passes_it():
-    # At a 5 ms communication step the integrator finds the onset inside a step that reaches past the clock: the
-    # onset output stays -1 at every point before it and reads it at every point after. The steps do not depend
-    # on the communication grid (only the command times restart them), so the onset is the one at 0.5 ms to
-    # round-off, where steps ending at each point moved it with the grid.
+def test_the_onset_shows_from_the_first_point_after_it_and_does_not_move_with_the_grid():
+    # At a 5 ms communication step the onset output stays -1 at every point before the onset and reads it at every
+    # point after. The steps do not depend on the communication grid (only the command times restart them), so the
+    # onset is the one at 0.5 ms to round-off, where steps ending at each point moved it with the grid. (Here the
+    # onset falls in a step that ends before the clock; the next test stops the clock inside that step.)
     (t, rows, _), plant = _stepped(5e-3)
     onset = plant.left_open_time
     assert 0.1 < onset < 0.2
     assert np.all(rows[t < onset, 2] == -1.0) and np.all(rows[t >= onset, 2] == onset)
     _, fine = _stepped(5e-4)
     assert abs(fine.left_open_time - onset) < 1e-9
+
+
+
+def _opened(demo):
+    """The demo's plant stepped at 0.5 ms to 0.12 s, its inlet opened at 0.1 s: before the snap's onset."""
+    plant = GripperPlant(demo.params, demo.numerics)
+    for k in range(240):
+        if k == 200:
+            plant.set_input("inlet_valve_cmd", 1.0)
+        plant.do_step(k * 5e-4, 5e-4)
+    return plant
+
+
+def _onset(demo):
+    plant = _opened(demo)
+    while plant.left_open_time < 0.0:
+        plant.do_step(plant.time, 5e-4)
+    return plant.left_open_time
+
+
+def test_an_event_located_past_the_clock_waits_for_it_and_an_input_change_drops_it(demo):
+    # The onset does not depend on the communication grid (free steps), so a point 1 us before it falls inside the
+    # integrator's step that holds it: the onset is located then, but shown only once the clock passes it, by
+    # do_step and do_steps alike. statistics()["events"] counts the events recorded (plant.events); "events_located"
+    # also the one waiting. An input change while it waits drops the steps past the clock with their events: the
+    # dropped one stays in "events_located" only (computed, like its steps).
+    onset = _onset(demo)
+    plant = _opened(demo)
+    plant.do_step(plant.time, onset - 1e-6 - plant.time)
+    stats = plant.statistics()
+    assert plant.output("left_open_time") == -1.0
+    assert stats["events_located"] == stats["events"] + 1 and stats["events"] == len(plant.events)
+    plant.do_step(plant.time, 2e-6)
+    assert abs(plant.output("left_open_time") - onset) < 1e-9
+    assert plant.statistics()["events_located"] == plant.statistics()["events"] == len(plant.events)
+
+    spans = _opened(demo)
+    rows = spans.do_steps([spans.time, onset - 1e-6], [onset - 1e-6 - spans.time, 2e-6], ["left_open_time"])
+    assert rows[0] == [-1.0] and abs(rows[1][0] - onset) < 1e-9
+
+    dropped = _opened(demo)
+    dropped.do_step(dropped.time, onset - 1e-6 - dropped.time)
+    dropped.set_input("exhaust_valve_cmd", 1.0)
+    for _ in range(20):
+        dropped.do_step(dropped.time, 5e-4)
+    stats = dropped.statistics()
+    assert stats["events"] == len(dropped.events)
+    assert stats["events_located"] - stats["events"] == 1
