@@ -2,11 +2,13 @@
 
 * Reduced-order finger (in process or FMU): the plant alone replays the valve commands the run recorded, at the
   same times, with the adaptive method at ``TIGHTENING`` times the run's tolerance, in one kernel call with dense
-  output at the run's communication points. A schedule's commands are known before the run: its twin starts then,
-  in a thread beside the run (``schedule_twin``), so that the user waits for it only as long as it outlasts the run. The commands are the run's own (the schedule's or the firmware's), so
-  the twin measures the plant's integration error, not the closed loop's (the firmware's sampling is part of the
-  model, docs/numerics.md). With an error roughly proportional to the tolerance, the run's error is the difference
-  times ``TIGHTENING / (TIGHTENING - 1)``.
+  output at the run's communication points. A schedule's commands are known before the run: its twin
+  (``schedule_twin``) runs in a thread beside the run, started once the run's own plant is built (building a plant
+  is Python, which holds the GIL: two built at once only take turns), so that the user waits for it only as long as
+  it outlasts the run. The commands are the run's own (the schedule's or the firmware's), so the twin measures the
+  plant's integration error, not the closed loop's (the firmware's sampling is part of the model,
+  docs/numerics.md). With an error roughly proportional to the tolerance, the run's error is the difference times
+  ``TIGHTENING / (TIGHTENING - 1)``.
 * pymunk fingers: the scene again over a window from its start, at half the coupling step and half the pymunk step
   (operator splitting and pymunk's integrator are first order: Richardson factor 2). The window is as long as the
   cost budget allows (``PYMUNK_BUDGET`` of the run) and says so; what lies beyond it is not estimated.
@@ -114,8 +116,9 @@ class ReplayTwin:
 
 
 def schedule_twin(scene):
-    """A ReplayTwin of a schedule-driven reduced-order scene, started now: its commands and its communication points
-    (the macro grid with every command time on it, as the master lands on them) are known before the run."""
+    """A ReplayTwin of a schedule-driven reduced-order scene, not started yet (``start()``): its commands and its
+    communication points (the macro grid with every command time on it, as the master lands on them) are known
+    before the run."""
     from cosim.blocks import exact
 
     commands = sorted((c.t, name, value) for c in scene.commands for name, value in c.values.items())
@@ -123,7 +126,7 @@ def schedule_twin(scene):
     stops = [float(exact(t)) for t, _, _ in commands if 0 < t < stop] + [float(stop)]
     grid = np.sort(np.concatenate((macro_grid(step, stop), stops)))
     # sorted and unique, as np.union1d (which imports numpy.ma, 0.03 s of a short run, to ask if it is masked)
-    return ReplayTwin(scene, commands, grid[np.concatenate(([True], grid[1:] != grid[:-1]))]).start()
+    return ReplayTwin(scene, commands, grid[np.concatenate(([True], grid[1:] != grid[:-1]))])
 
 
 def macro_grid(step, stop):

@@ -99,7 +99,7 @@ def run_scene(scene, progress=None, recorder=None, estimate_later=False):
         from cosim.error_estimate import schedule_twin
         twin = schedule_twin(scene)            # beside the run: its commands are the schedule's
     t, columns, wall, cpu, stats, can_summary, plot = _simulate(scene, scene.numerics, mode, "run", can_log,
-                                                                recorder, then)
+                                                                recorder, then, twin and twin.start)
     summary = summarize(scene, t, columns, wall, cpu, stats, scene.numerics)
     if can_summary is not None:
         summary["can"] = can_summary
@@ -141,13 +141,14 @@ def estimate_error(scene, t, columns, summary, mode=None, twin=None):
         raise NumericalError(f"{scene.path}: the error estimate's twin run failed: {exc}") from exc
 
 
-def _simulate(scene, numerics, progress, label, can_log=None, recorder=None, then=""):
+def _simulate(scene, numerics, progress, label, can_log=None, recorder=None, then="", plant_built=None):
     """One pass of the scene with the given numerics:
     (time, columns, wall s, cpu s, plant statistics, can summary, plot series or None).
 
     A scene with [can] gets the firmware, bench and bus blocks (cosim.can_scene) driving the plant's valves;
     otherwise the [[commands]] schedule drives them. ``can_log``: path of the CAN log to write. ``progress``: None,
-    or the progress mode ("bar", "lines"). ``recorder``: where the rows go (default: memory).
+    or the progress mode ("bar", "lines"). ``recorder``: where the rows go (default: memory). ``plant_built()``:
+    called once the plant block is built (run_scene starts the error estimate's twin then).
     """
     wall0, cpu0 = time.perf_counter(), time.process_time()      # the blocks' building (an FMU's, numba's) included
     diagram = Diagram()
@@ -157,6 +158,8 @@ def _simulate(scene, numerics, progress, label, can_log=None, recorder=None, the
         workdirs.append(tempfile.TemporaryDirectory(prefix="hcm-fmu-"))
         return workdirs[-1].name
     plant = diagram.add(build_plant_block(scene, numerics, workdir))
+    if plant_built is not None:
+        plant_built()
     can_blocks, order = None, None
     if scene.can is not None:
         from cosim.can_scene import CanBlocks

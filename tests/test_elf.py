@@ -150,7 +150,7 @@ from cosim.scene import load_scene
 from plant_models import jit
 
 scene = load_scene(sys.argv[1])
-twin = schedule_twin(replace(scene, duration=3600.0))        # one kernel call of some seconds, in a daemon thread
+twin = schedule_twin(replace(scene, duration=3600.0)).start()   # one kernel call of some seconds, in a daemon thread
 time.sleep(0.5)
 loaders = sorted({n for lib in jit._LIBRARIES.values() for n in lib.loaded_by})
 assert twin._thread.is_alive() and loaders == ["elf"], (twin._thread.is_alive(), loaders)
