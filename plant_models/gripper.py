@@ -457,6 +457,10 @@ class GripperPlant:
         self._pending = events[len(due):]
         return due
 
+    def _segment_scratch(self, t0, t1):
+        """stepper.scratch large enough for the segments over [t0, t1] of the commands in the histories."""
+        return stepper.scratch(8 * (int(self._H_n.sum()) + 8) + 4 * self._pwm_edges(t0, t1))
+
     def _pwm_edges(self, t0, t1):
         return sum(int(2 * (t1 - t0) * v.pwm_frequency) + 4 for v in self.params.valves if v.drive == "pwm")
 
@@ -465,8 +469,7 @@ class GripperPlant:
         the motor push and supply are constant (rows dirk.S_*). t0 must be the plant's time."""
         if abs(t0 - self.time) > 1e-12 * max(1.0, abs(t0)):
             raise ValueError(f"segments from t={t0} s but the plant is at {self.time} s")
-        rows = 8 * (int(self._H_n.sum()) + 8) + 4 * self._pwm_edges(t0, t1)
-        seg, buf, pts = stepper.scratch(rows)
+        seg, buf, pts = self._segment_scratch(t0, t1)
         n = stepper.build_segments(t0, t1, self._y_open, self._H_t, self._H_u, self._H_n, self._VP, self._motor,
                                    self._env2, seg, buf, pts)
         if n < 0:
@@ -483,22 +486,23 @@ class GripperPlant:
             self._command(t, name, value)
         t_out = np.asarray(t_out, dtype=float)
         t_end = float(t_out[-1])
-        seg = self.segments(self.time, t_end)
+        seg, buf, pts = self._segment_scratch(self.time, t_end)
         x_out = np.empty((len(t_out), lumped.N_STATE))
         ctl = self._ctl.copy()
         ctl[dirk.K_DENSE] = 1.0
         ev = np.zeros((max(EVENT_CAPACITY, 8 * len(commands) + 64), 3))
         n_ev = np.zeros(1, dtype=np.int64)
         A, b, bhat, c = self._tab
-        status = dirk.advance(self.x, self.time, seg, self._tau, self.prm, A, b, bhat, c, ctl, self._atol, t_out,
-                              x_out, ev, n_ev, self._kstats, self._h, np.zeros(dirk.N_LOOK))
+        status = stepper.replay(self.time, t_end, self.x, self._y_open, self._e_coil, self._H_t, self._H_u,
+                                self._H_n, self._VP, self._tau, self._motor, self._env2, self.prm, A, b, bhat, c, ctl,
+                                self._atol, t_out, x_out, ev, n_ev, self._kstats, self._h, seg, buf, pts,
+                                self._k_out)
+        if status == stepper.FAIL_CAPACITY:
+            raise AssertionError("the replay's scratch is sized from the histories and the PWM edges")
         self._take_events(ev[:n_ev[0]])
         self._look[dirk.L_VALID] = 0.0          # x is the end of a step
         if status != dirk.OK:
             raise PlantNumericalError(self._failure(status, self.time, t_end))
-        buf, pts = stepper.finish_scratch(self.time, t_end, self._H_n, self.params.valves)
-        stepper.finish_step(self.time, t_end, self.x, self._y_open, self._e_coil, self._H_t, self._H_u, self._H_n,
-                            self._VP, self._motor, self._env2, self.prm, buf, pts, self._k_out)
         self.time = t_end
         self._values = None
         return x_out

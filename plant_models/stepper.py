@@ -15,8 +15,8 @@ import numpy as np
 
 from plant_models import lumped
 from plant_models.chamber import RATES
-from plant_models.dirk import (K_DENSE, K_H_MAX, L_FA, L_FB, L_TA, L_TB, L_VALID, L_XA, L_XB, OK, S_MOTOR, S_PSUP,
-                               S_TA, S_TARGET, S_TB, S_Y0, SEG_COLS, _hermite_state, advance)
+from plant_models.dirk import (K_DENSE, K_H_MAX, L_FA, L_FB, L_TA, L_TB, L_VALID, L_XA, L_XB, N_LOOK, OK, S_MOTOR,
+                               S_PSUP, S_TA, S_TARGET, S_TB, S_Y0, SEG_COLS, _hermite_state, advance)
 from plant_models.jit import kernel
 from plant_models.valve import (V_DEAD, V_POWER, breaks, coil, energy, forget, max_breaks, opening, relax, seat_time,
                                 target)
@@ -174,6 +174,23 @@ def plant_steps(t_starts, hs, x, y_open, e_coil, H_t, H_u, H_n, VP, tau, motor, 
             return status, k
         outs[k, :] = out
     return OK, t_starts.shape[0]
+
+
+@kernel
+def replay(t0, t_end, x, y_open, e_coil, H_t, H_u, H_n, VP, tau, motor, env2, prm, A, b, bhat, c, ctl, atol, t_out,
+           x_out, ev, n_ev, stats, hstate, seg, buf, pts, out):
+    """The plant from t0 to t_end over the commands in its histories in one call: the segments, the integration
+    (``ctl`` with K_DENSE: the state interpolated at each time of ``t_out`` into the rows of ``x_out``), then the
+    valves and outputs at t_end (``out``, as plant_step). Returns dirk's status, or FAIL_CAPACITY when ``seg``, ``buf``
+    or ``pts`` is too small (sized by the caller from the histories and the PWM edges)."""
+    rows = build_segments(t0, t_end, y_open, H_t, H_u, H_n, VP, motor, env2, seg, buf, pts)
+    if rows < 0:
+        return FAIL_CAPACITY
+    status = advance(x, t0, seg[:rows], tau, prm, A, b, bhat, c, ctl, atol, t_out, x_out, ev, n_ev, stats, hstate,
+                     np.zeros(N_LOOK))
+    if status != OK:
+        return status
+    return finish_step(t0, t_end, x, y_open, e_coil, H_t, H_u, H_n, VP, motor, env2, prm, buf, pts, out)
 
 
 @kernel(inline=True)
