@@ -448,6 +448,12 @@ class FmuBlock(Block):
             self._refresh()
         return self._out[name]
 
+    def get_outputs(self, names):
+        if self._stale:
+            self._refresh()
+        out = self._out
+        return [out[n] for n in names]
+
     def do_step(self, t, h):
         self._fmi2("fmi2DoStep", t, h, 1)          # noSetFMUStatePriorToCurrentPoint = fmi2True, as fmpy's doStep
         self._refresh()

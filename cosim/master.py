@@ -274,6 +274,7 @@ class Master:
                                   f"(an FMU needs canGetAndSetFMUstate, a Python object get_state/set_state)")
         self.n = 0
         self._recorder = None
+        self._numeric = None        # (row length, picker of its numeric slots): see _numbers
 
     # --- grid ------------------------------------------------------------------------------------------------------
     def _make_grid(self):
@@ -508,12 +509,9 @@ class Master:
         """Raise NumericalError naming the first recorded output in ``row`` that is not finite (``row`` may also be
         several rows end to end: then the span's end is named, t)."""
         try:
-            try:
-                total = math.fsum(row)                 # not finite iff one value is not
-            except TypeError:                          # a text output (a firmware state's name)
-                total = math.fsum(v for v in row if isinstance(v, (int, float)))
-        except (OverflowError, ValueError):
-            total = math.inf
+            total = sum(row)                           # finite if every value is (an overflow is looked at below)
+        except TypeError:                              # a text output (a firmware state's name): the numbers only
+            total = sum(self._numbers(row))
         if not math.isfinite(total):
             names = self.settings.record
             for k, value in enumerate(row):
@@ -521,6 +519,15 @@ class Master:
                     when = "at" if len(row) == len(names) else "by"
                     raise NumericalError(f"{names[k % len(names)]} = {value} {when} t = {t!r} s: the simulation "
                                          f"blew up")
+
+    def _numbers(self, row):
+        """The numeric values of a row that also holds text, by the slots found in the first such row of its length
+        (a port's type does not change)."""
+        if self._numeric is None or self._numeric[0] != len(row):
+            slots = [k for k, v in enumerate(row) if isinstance(v, (int, float))]
+            pick = operator.itemgetter(*slots) if len(slots) > 1 else (lambda r, s=slots: [r[k] for k in s])
+            self._numeric = (len(row), pick)
+        return self._numeric[1](row)
 
     def run(self, recorder=None):
         """Initialize, step to the stop time, terminate; return a :class:`MasterResult`.

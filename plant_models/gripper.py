@@ -184,6 +184,9 @@ class GripperPlant:
         self._k_out = np.zeros(lumped.N_OUTPUT + stepper.N_EXTRA)
         self._rates = (np.zeros(RATES), np.zeros(RATES), np.zeros((2, 5)))   # scratch of the Python paths
         self._layout_outputs()
+        env = self.params.env            # what _check calls a blow-up: pressures past 10 x the highest, the finger
+        self._bounds = (10.0 * max(env.supply_pressure, env.atmosphere_pressure),   # past ten ribbon lengths
+                        10.0 * self.params.finger.ribbon.length)
         self._refresh()
 
     def _history(self, capacity):
@@ -656,16 +659,16 @@ class GripperPlant:
     def _check(self, t, x):
         v = x.tolist()
         p_c, p_r, q1 = v[P_C], v[P_R], v[Q1]
+        p_hi, q1_max = self._bounds
+        if math.isfinite(sum(v)) and 0.0 < p_c < p_hi and 0.0 < p_r < p_hi and abs(q1) <= q1_max:
+            return
         if not math.isfinite(sum(v)):
             bad = [STATE[i] for i in np.flatnonzero(~np.isfinite(x))]
             raise PlantNumericalError(f"non-finite state {', '.join(bad)} at t={t:.6g} s")
-        env = self.params.env
-        p_hi = 10.0 * max(env.supply_pressure, env.atmosphere_pressure)
         for i, p in ((P_C, p_c), (P_R, p_r)):
             if not 0.0 < p < p_hi:
                 raise PlantNumericalError(f"{STATE[i]} = {p:.6g} Pa at t={t:.6g} s: the integration blew up")
-        if abs(q1) > 10.0 * self.params.finger.ribbon.length:
-            raise PlantNumericalError(f"finger deflection {q1:.6g} m at t={t:.6g} s: the integration blew up")
+        raise PlantNumericalError(f"finger deflection {q1:.6g} m at t={t:.6g} s: the integration blew up")
 
     # ---- statistics and state ----------------------------------------------------------------------------------
     def statistics(self):

@@ -423,3 +423,55 @@ def test_an_open_ended_master_keeps_no_history_unless_asked(oscillator_fmu):
     # (Gauss-Seidel steps the source first, so the oscillator sees the force one step early, as in the test above)
     expected = [step_response(t - (0.05 - 1e-3), M, K, C, 2.0) for t in r.time]
     np.testing.assert_allclose(r["osc.position"], expected, rtol=0, atol=1e-12 * 2.0 / K)
+
+
+class BlowsUp:
+    """A source whose ``value`` turns to ``bad`` from t_bad on, beside a text output (a state's name)."""
+
+    INPUTS = ()
+    OUTPUTS = ("value", "state")
+
+    def __init__(self, t_bad, bad):
+        self.t_bad, self.bad, self.t = t_bad, bad, 0.0
+
+    def set_input(self, name, value):
+        raise KeyError(name)
+
+    def output(self, name):
+        if name == "state":
+            return "FAILED" if self.t >= self.t_bad - 1e-12 else "IDLE"
+        return self.bad if self.t >= self.t_bad - 1e-12 else 1.0e300    # large and finite: their sum overflows
+
+    def do_step(self, t, h):
+        self.t = t + h
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
+@pytest.mark.parametrize("with_text", [True, False])
+def test_a_recorded_output_that_is_not_finite_stops_the_run_naming_it_and_its_time(bad, with_text):
+    # Every recorded row is screened (the sum of its numbers, then each value where that is not finite), also rows
+    # with a text output; finite values whose sum overflows are not an error. The recorder is aborted: nothing of
+    # the run is kept.
+    from cosim.errors import NumericalError
+    from cosim.recorder import MemoryRecorder
+
+    def diagram():
+        d = Diagram()
+        d.add(PythonBlock("a", BlowsUp(0.03, bad)))
+        d.add(PythonBlock("b", BlowsUp(1.0, bad)))
+        return d
+
+    record = ["b.value", "a.state", "a.value"] if with_text else ["b.value", "a.value"]
+    aborted = []
+
+    class Watched(MemoryRecorder):
+        def abort(self):
+            aborted.append(True)
+            super().abort()
+
+    master = Master(diagram(), MasterSettings(step=0.01, stop_time=0.1, record=record))
+    with pytest.raises(NumericalError, match=rf"^a\.value = {bad} at t = 0\.03 s: the simulation blew up$"):
+        master.run(Watched())
+    assert aborted == [True]
+    fine = Master(diagram(), MasterSettings(step=0.01, stop_time=0.02, record=record)).run()
+    assert fine["b.value"].tolist() == [1.0e300] * 3
