@@ -511,7 +511,10 @@ class Master:
         try:
             total = sum(row)                           # finite if every value is (an overflow is looked at below)
         except TypeError:                              # a text output (a firmware state's name): the numbers only
-            total = sum(self._numbers(row))
+            try:
+                total = sum(self._numbers(row))
+            except TypeError:                          # something else that is not a number
+                total = sum(v for v in row if isinstance(v, (int, float)))
         if not math.isfinite(total):
             names = self.settings.record
             for k, value in enumerate(row):
@@ -521,10 +524,10 @@ class Master:
                                          f"blew up")
 
     def _numbers(self, row):
-        """The numeric values of a row that also holds text, by the slots found in the first such row of its length
-        (a port's type does not change)."""
+        """The values of a row that also holds text, but for the slots that held text in the first such row of its
+        length (a text output stays text)."""
         if self._numeric is None or self._numeric[0] != len(row):
-            slots = [k for k, v in enumerate(row) if isinstance(v, (int, float))]
+            slots = [k for k, v in enumerate(row) if not isinstance(v, str)]
             pick = operator.itemgetter(*slots) if len(slots) > 1 else (lambda r, s=slots: [r[k] for k in s])
             self._numeric = (len(row), pick)
         return self._numeric[1](row)

@@ -426,10 +426,11 @@ def test_an_open_ended_master_keeps_no_history_unless_asked(oscillator_fmu):
 
 
 class BlowsUp:
-    """A source whose ``value`` turns to ``bad`` from t_bad on, beside a text output (a state's name)."""
+    """A source whose ``value`` turns to ``bad`` from t_bad on, beside a text output (a state's name) and one that is
+    None until then (``maybe``)."""
 
     INPUTS = ()
-    OUTPUTS = ("value", "state")
+    OUTPUTS = ("value", "state", "maybe")
 
     def __init__(self, t_bad, bad):
         self.t_bad, self.bad, self.t = t_bad, bad, 0.0
@@ -440,6 +441,8 @@ class BlowsUp:
     def output(self, name):
         if name == "state":
             return "FAILED" if self.t >= self.t_bad - 1e-12 else "IDLE"
+        if name == "maybe":
+            return self.bad if self.t >= self.t_bad - 1e-12 else None
         return self.bad if self.t >= self.t_bad - 1e-12 else 1.0e300    # large and finite: their sum overflows
 
     def do_step(self, t, h):
@@ -475,3 +478,7 @@ def test_a_recorded_output_that_is_not_finite_stops_the_run_naming_it_and_its_ti
     assert aborted == [True]
     fine = Master(diagram(), MasterSettings(step=0.01, stop_time=0.02, record=record)).run()
     assert fine["b.value"].tolist() == [1.0e300] * 3
+    # a slot that held something else than a number or text before (None) is screened once it holds a number
+    late = Master(diagram(), MasterSettings(step=0.01, stop_time=0.1, record=["a.state", "a.maybe"]))
+    with pytest.raises(NumericalError, match=rf"^a\.maybe = {bad} at t = 0\.03 s: the simulation blew up$"):
+        late.run()
