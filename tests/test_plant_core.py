@@ -174,6 +174,9 @@ def test_the_onset_shows_from_the_first_point_after_it_and_does_not_move_with_th
 
 
 
+LEAD = 1e-9      # s: how far before the onset the clock stops
+
+
 def _opened(demo):
     """The demo's plant stepped at 0.5 ms to 0.12 s, its inlet opened at 0.1 s: before the snap's onset."""
     plant = GripperPlant(demo.params, demo.numerics)
@@ -192,27 +195,27 @@ def _onset(demo):
 
 
 def test_an_event_located_past_the_clock_waits_for_it_and_an_input_change_drops_it(demo):
-    # The onset does not depend on the communication grid (free steps), so a point 1 us before it falls inside the
-    # integrator's step that holds it: the onset is located then, but shown only once the clock passes it, by
+    # The onset does not depend on the communication grid (free steps), so a point 1 ns before it falls inside the
+    # integrator's step that holds it (steps there are tens of us): the onset is located then, but shown only once the clock passes it, by
     # do_step and do_steps alike. statistics()["events"] counts the events recorded (plant.events); "events_located"
     # also the one waiting. An input change while it waits drops the steps past the clock with their events: the
     # dropped one stays in "events_located" only (computed, like its steps).
     onset = _onset(demo)
     plant = _opened(demo)
-    plant.do_step(plant.time, onset - 1e-6 - plant.time)
+    plant.do_step(plant.time, onset - LEAD - plant.time)
     stats = plant.statistics()
     assert plant.output("left_open_time") == -1.0
     assert stats["events_located"] == stats["events"] + 1 and stats["events"] == len(plant.events)
-    plant.do_step(plant.time, 2e-6)
+    plant.do_step(plant.time, 2 * LEAD)
     assert abs(plant.output("left_open_time") - onset) < 1e-9
     assert plant.statistics()["events_located"] == plant.statistics()["events"] == len(plant.events)
 
     spans = _opened(demo)
-    rows = spans.do_steps([spans.time, onset - 1e-6], [onset - 1e-6 - spans.time, 2e-6], ["left_open_time"])
+    rows = spans.do_steps([spans.time, onset - LEAD], [onset - LEAD - spans.time, 2 * LEAD], ["left_open_time"])
     assert rows[0] == [-1.0] and abs(rows[1][0] - onset) < 1e-9
 
     dropped = _opened(demo)
-    dropped.do_step(dropped.time, onset - 1e-6 - dropped.time)
+    dropped.do_step(dropped.time, onset - LEAD - dropped.time)
     dropped.set_input("exhaust_valve_cmd", 1.0)
     for _ in range(20):
         dropped.do_step(dropped.time, 5e-4)
