@@ -376,8 +376,7 @@ class GripperPlant:
             done += k
             if status == stepper.FAIL_CAPACITY:
                 t0 = float(t_starts[done])
-                self._scratch = stepper.scratch(2 * seg.shape[0] + 8 * int(self._H_n.sum())
-                                                + self._pwm_edges(t0, t0 + float(hs[done]) + self._ctl[dirk.K_H_MAX]))
+                self._grow_scratch(t0, t0 + float(hs[done]))
                 continue
             if status != dirk.OK:
                 t0 = float(t_starts[done])
@@ -444,8 +443,7 @@ class GripperPlant:
                                         self._look, seg, buf, pts, self._k_out)
             if status != stepper.FAIL_CAPACITY:
                 break
-            self._scratch = stepper.scratch(2 * seg.shape[0] + 8 * int(self._H_n.sum())
-                                            + self._pwm_edges(t0, t1 + self._ctl[dirk.K_H_MAX]))
+            self._grow_scratch(t0, t1)
         if self._n_ev[0] or self._pending:
             self._take_events(self._due_events(self._ev[:self._n_ev[0]].tolist(), t1))
         self._values = None
@@ -459,6 +457,13 @@ class GripperPlant:
         due = [e for e in events if e[0] <= t]
         self._pending = events[len(due):]
         return due
+
+    def _grow_scratch(self, t0, t1):
+        """A plant step from t0 to t1 found its segment scratch too small: twice the rows, and room for every command
+        and PWM edge up to a free step past t1."""
+        rows = self._scratch[0].shape[0]
+        self._scratch = stepper.scratch(2 * rows + 8 * int(self._H_n.sum())
+                                        + self._pwm_edges(t0, t1 + self._ctl[dirk.K_H_MAX]))
 
     def _segment_scratch(self, t0, t1):
         """stepper.scratch large enough for the segments over [t0, t1] of the commands in the histories."""

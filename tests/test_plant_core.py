@@ -180,10 +180,7 @@ LEAD = 1e-9      # s: how far before the onset the clock stops
 def _opened(demo):
     """The demo's plant stepped at 0.5 ms to 0.12 s, its inlet opened at 0.1 s: before the snap's onset."""
     plant = GripperPlant(demo.params, demo.numerics)
-    for k in range(240):
-        if k == 200:
-            plant.set_input("inlet_valve_cmd", 1.0)
-        plant.do_step(k * 5e-4, 5e-4)
+    step_demo_schedule(plant, 0.12, 5e-4, lambda plant: None)
     return plant
 
 
@@ -196,10 +193,10 @@ def _onset(demo):
 
 def test_an_event_located_past_the_clock_waits_for_it_and_an_input_change_drops_it(demo):
     # The onset does not depend on the communication grid (free steps), so a point 1 ns before it falls inside the
-    # integrator's step that holds it (steps there are tens of us): the onset is located then, but shown only once the clock passes it, by
-    # do_step and do_steps alike. statistics()["events"] counts the events recorded (plant.events); "events_located"
-    # also the one waiting. An input change while it waits drops the steps past the clock with their events: the
-    # dropped one stays in "events_located" only (computed, like its steps).
+    # integrator's step that holds it (steps there are tens of us): the onset is located then, but shown only once
+    # the clock passes it, by do_step and do_steps alike. statistics()["events"] counts the events recorded
+    # (plant.events); "events_located" also the one waiting. An input change while it waits drops the steps past
+    # the clock with their events: the dropped one stays in "events_located" only (computed, like its steps).
     onset = _onset(demo)
     plant = _opened(demo)
     plant.do_step(plant.time, onset - LEAD - plant.time)
