@@ -366,13 +366,13 @@ class GripperPlant:
                                             self._H_u, self._H_n, self._VP, self._tau, self._motor, self._env2,
                                             self.prm, A, b, bhat, c, self._ctl, self._atol, ev, n_ev, self._kstats,
                                             self._h, self._look, seg, buf, pts, self._k_out, outs[done:])
-            rows_events = ev[:n_ev[0]].tolist()
-            ends = t_starts[done:done + k] + hs[done:done + k]
-            rows = self._rows_from(outs[done:done + k], ends, rows_events, names)
-            if done == 0:
-                out_rows = rows
-            else:
-                out_rows += rows
+            if k:                                    # a call that failed on its first step took none
+                ends = t_starts[done:done + k] + hs[done:done + k]
+                rows = self._rows_from(outs[done:done + k], ends, ev[:n_ev[0]].tolist(), names)
+                if done == 0:
+                    out_rows = rows
+                else:
+                    out_rows += rows
             done += k
             if status == stepper.FAIL_CAPACITY:
                 t0 = float(t_starts[done])

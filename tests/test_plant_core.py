@@ -219,3 +219,27 @@ def test_an_event_located_past_the_clock_waits_for_it_and_an_input_change_drops_
     stats = dropped.statistics()
     assert stats["events"] == len(dropped.events)
     assert stats["events_located"] - stats["events"] == 1
+
+
+def test_a_step_whose_segments_outgrow_the_scratch_grows_it_and_steps_the_same(demo):
+    # A plant step that finds its segment scratch too small (FAIL_CAPACITY: nothing changed) grows it and is taken
+    # again, point by point and in spans alike: the same states as with room to spare.
+    from plant_models import stepper
+
+    def stepped(rows, spans):
+        plant = GripperPlant(demo.params, demo.numerics)
+        plant._scratch = stepper.scratch(rows)
+        if spans:
+            for t0, t1, cmd in ((0.0, 0.1, None), (0.1, 0.2, ("inlet_valve_cmd", 1.0))):
+                if cmd:
+                    plant.set_input(*cmd)
+                n = round((t1 - t0) / 5e-4)
+                plant.do_steps([t0 + k * 5e-4 for k in range(n)], [5e-4] * n, ["chamber_pressure"])
+        else:
+            step_demo_schedule(plant, 0.2, 5e-4, lambda plant: None)
+        return plant
+
+    for spans in (False, True):
+        roomy, tight = stepped(256, spans), stepped(1, spans)
+        assert tight._scratch[0].shape[0] > 1                       # it grew
+        assert np.array_equal(tight.x, roomy.x) and tight.events == roomy.events
