@@ -12,6 +12,7 @@ import signal
 import sys
 
 from controller.outdir import OutputRefused
+from cosim import collector
 from cosim.errors import BenchError, NumericalError
 from plant_models.errors import ModelConfigError, PlantNumericalError
 
@@ -50,7 +51,11 @@ def build_parser(verb=None):
 
 
 def main(argv=None):
-    argv = sys.argv[1:] if argv is None else argv
+    """Run one verb; its exit status. Called without ``argv``, as the `hcm` program, it also sets the process's
+    garbage collector up for a command (cosim/collector.py)."""
+    if argv is None:
+        collector.program_starts()
+        argv = sys.argv[1:]
     if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
         signal.signal(signal.SIGTERM, _terminate)
     verb = next((a for a in argv if not a.startswith("-")), None)
@@ -63,11 +68,13 @@ def main(argv=None):
     finally:
         if early:
             plot_worker.cancel_early()   # a worker no run took (the line did not parse, the run failed early)
+        collector.program_ends()
 
 
 def _run(argv, verb):
     parser = build_parser(verb if verb in COMMANDS else None)
     args = parser.parse_args(argv)
+    collector.verb_starts()
     try:
         return int(args.func(args) or 0)
     except (BenchError, PlantNumericalError, ModelConfigError, OutputRefused) as exc:

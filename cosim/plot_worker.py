@@ -11,6 +11,7 @@ child forever, or its heap is left half-updated. So the worker forks only while 
 threaded process (a rig service, a test runner's timeout thread, numba's pool) the plot is drawn in the parent.
 """
 
+import gc
 import os
 import pickle
 import signal
@@ -141,7 +142,10 @@ def cancel_early():
 def _child(read):
     """Import the plotting code and, while the run still goes, warm it up; lay the figure out and draw it empty when
     the layout comes (unless the job is there already); then draw the job (exit 0). Exit 1 on a pipe closed before
-    a job, or a failure."""
+    a job, or a failure. It runs without the garbage collector: it draws one figure and exits, so the cycles
+    matplotlib's import and the figure make die with it, and no collection traverses (and copies, page by page) the
+    heap it shares with the parent; about 35 ms of the demo's critical path."""
+    gc.disable()
     try:
         import select
 

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cosim import budget
+from cosim import budget, collector
 from cosim.blocks import PythonBlock
 from cosim.errors import ConfigError, NumericalError, SceneError
 from cosim.master import Diagram, Master, MasterSettings
@@ -196,6 +196,7 @@ def _simulate(scene, numerics, progress, label, can_log=None, recorder=None, the
             master = Master(diagram, settings)
         except ConfigError as exc:
             raise SceneError(f"{scene.path}: record: {exc}") from None
+        collector.simulation_starts()
         result = master.run(recorder)
         stats = plant.statistics()
         if can_blocks is not None:
