@@ -8,3 +8,11 @@ import signal
 # an interactive start has it; children then start with SIGINT at its default and install their handler.
 if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+def pytest_collection_finish(session):
+    """Freeze what collection built (the bench's modules and the test modules, imported by every worker) out of the
+    garbage collector's traversals: the tests' own objects are collected as usual (cosim/collector.py)."""
+    import gc
+
+    gc.freeze()
