@@ -87,4 +87,6 @@ def test_the_first_simulation_freezes_its_set_up_and_later_ones_are_collected_as
 def test_a_caller_that_imports_the_bench_keeps_its_collector_as_it_was(tmp_path):
     enabled, frozen = gc.isenabled(), gc.get_freeze_count()
     assert cli.main(["run", str(SNAP), "--out", str(tmp_path / "out"), "--no-plot"]) == 0
-    assert (gc.isenabled(), gc.get_freeze_count()) == (enabled, frozen)
+    # nothing more is frozen (the count can fall: a frozen object that dies leaves the permanent generation)
+    assert gc.isenabled() == enabled and gc.get_freeze_count() <= frozen, (gc.isenabled(), gc.get_freeze_count(),
+                                                                            enabled, frozen)
