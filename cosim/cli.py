@@ -74,7 +74,7 @@ def main(argv=None):
 def _run(argv, verb):
     parser = build_parser(verb if verb in COMMANDS else None)
     args = parser.parse_args(argv)
-    collector.verb_starts()
+    collector.verb_starts(args.command)
     try:
         return int(args.func(args) or 0)
     except (BenchError, PlantNumericalError, ModelConfigError, OutputRefused) as exc:

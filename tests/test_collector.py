@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from cosim import cli
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -51,8 +53,8 @@ def test_the_program_runs_with_the_collector_on_and_start_up_frozen_and_the_plot
     assert json.loads(child.read_text()) == {"enabled": False}
 
 
-ONCE = """
-import gc, json
+SET_UP = """
+import gc, json, sys
 from cosim import collector
 
 class Node:
@@ -60,28 +62,32 @@ class Node:
         self.me = self                                  # a reference cycle: only the collector frees it
 
 collector.program_starts()
-off = not gc.isenabled()
-collector.verb_starts()
-on, frozen_verb = gc.isenabled(), gc.get_freeze_count()
+seen = {"off": not gc.isenabled()}
+collector.verb_starts(sys.argv[1])
+seen["verb"] = gc.isenabled()
 keep = [Node() for _ in range(100)]
+frozen = gc.get_freeze_count()
 collector.simulation_starts()
-frozen_first = gc.get_freeze_count()
+seen["simulation"], seen["frozen_first"] = gc.isenabled(), gc.get_freeze_count() - frozen
 garbage = [Node() for _ in range(100)]
 del garbage
+frozen = gc.get_freeze_count()
 collector.simulation_starts()                           # a sweep's second run: nothing more is frozen
-frozen_second = gc.get_freeze_count()
-collected = gc.collect()
-print(json.dumps([off, on, frozen_first - frozen_verb, frozen_second - frozen_first, collected]))
+seen["frozen_second"] = gc.get_freeze_count() - frozen
+seen["collected"] = gc.collect()
+print(json.dumps(seen))
 """
 
 
-def test_the_first_simulation_freezes_its_set_up_and_later_ones_are_collected_as_usual():
-    done = subprocess.run([sys.executable, "-c", ONCE], capture_output=True, text=True, timeout=60, cwd=ROOT)
+@pytest.mark.parametrize("verb, on_in_set_up", [("run", False), ("bench", True), ("rig", True)])
+def test_the_collector_is_back_for_the_verb_or_its_first_simulation_which_freezes_its_set_up_once(verb,
+                                                                                                on_in_set_up):
+    done = subprocess.run([sys.executable, "-c", SET_UP, verb], capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert done.returncode == 0, done.stderr
-    off, on, first, second, collected = json.loads(done.stdout)
-    assert off and on
-    assert first >= 100                                 # the 100 nodes kept (and their list)
-    assert second == 0 and collected >= 100             # the later garbage is the collector's, not frozen
+    seen = json.loads(done.stdout)
+    assert seen["off"] and seen["verb"] is on_in_set_up and seen["simulation"]
+    assert seen["frozen_first"] >= 100                  # the 100 nodes kept (and their list)
+    assert seen["frozen_second"] == 0 and seen["collected"] >= 100   # later garbage is the collector's, not frozen
 
 
 def test_a_caller_that_imports_the_bench_keeps_its_collector_as_it_was(tmp_path):
