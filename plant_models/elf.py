@@ -30,6 +30,7 @@ _EHDR = struct.Struct("<16sHHIQQQIHHHHHH")
 _SHDR = struct.Struct("<IIQQQQIIQQ")
 _SYM = struct.Struct("<IBBHQQ")
 _RELA = struct.Struct("<QQq")
+_U64, _I32 = struct.Struct("<Q"), struct.Struct("<i")
 
 ET_REL, EM_X86_64 = 1, 62
 SHT_SYMTAB, SHT_RELA, SHT_NOBITS, SHT_REL, SHT_X86_64_UNWIND = 2, 4, 8, 9, 0x70000001
@@ -52,17 +53,18 @@ class _Section:
         self.address = None        # where it is placed, once it is
 
 
-def load(obj, resolve):
+def load(obj, resolve, wanted=None):
     """Place ``obj`` (the bytes of an ELF relocatable object) in executable memory; returns the address of each
-    global symbol it defines, by name. ``resolve(name)``: the address of a symbol the object uses but does not
-    define, or None. A damaged object (a table that runs past its end, a name that is not text) is Unsupported."""
+    global symbol it defines (of those named in ``wanted`` only, unless it is None), by name. ``resolve(name)``: the
+    address of a symbol the object uses but does not define, or None. A damaged object (a table that runs past its
+    end, a name that is not text) is Unsupported."""
     try:
-        return _load(obj, resolve)
+        return _load(obj, resolve, wanted)
     except (struct.error, IndexError, ValueError) as exc:
         raise Unsupported(f"a damaged object: {exc}") from exc
 
 
-def _load(obj, resolve):
+def _load(obj, resolve, wanted):
     sections = _sections(obj)
     entries = _symbol_entries(obj, sections)
     placed = [s for s in sections if _is_loaded(s)]
@@ -80,7 +82,8 @@ def _load(obj, resolve):
             base[writable] = _allocate(len(image))
         for s in placed:
             s.address = base[bool(s.flags & SHF_WRITE)] + s.offset_in_image
-        symbols, defined = _symbols(entries, sections, resolve, {k: base[True] + at for k, at in commons.items()})
+        symbols, defined = _symbols(obj, entries, sections, resolve, {k: base[True] + at for k, at in commons.items()},
+                                    wanted)
         for rela in sections:
             if rela.type == SHT_REL and _is_loaded(sections[rela.info]):
                 raise Unsupported(f"REL relocations in {rela.name}")
@@ -88,7 +91,9 @@ def _load(obj, resolve):
                 target = sections[rela.info]
                 _relocate(obj, rela, target, images[bool(target.flags & SHF_WRITE)], symbols)
         for writable, address in base.items():
-            ctypes.memmove(address, bytes(images[writable]), len(images[writable]))
+            image = images[writable]
+            if image:
+                ctypes.memmove(address, (ctypes.c_char * len(image)).from_buffer(image), len(image))
         _protect(base[False], len(images[False]), mmap.PROT_READ | mmap.PROT_EXEC)
     except BaseException:
         for writable, address in base.items():        # refused before anything ran in it: given back at once
@@ -131,27 +136,30 @@ def _string(obj, at):
 
 
 def _symbol_entries(obj, sections):
-    """(name, info, section index, value, size) of every symbol table entry."""
+    """(the file offset of its name or None, info, section index, value, size) of every symbol table entry. Names are
+    read when needed (:func:`_string`): an object names a few hundred symbols and a load needs a few dozen."""
     table = next((s for s in sections if s.type == SHT_SYMTAB), None)
     if table is None:
         raise Unsupported("no symbol table")
     names_at = sections[table.link].offset
-    entries = []
-    for k in range(table.size // _SYM.size):
-        st_name, info, _, shndx, value, size = _SYM.unpack_from(obj, table.offset + k * _SYM.size)
-        entries.append((_string(obj, names_at + st_name) if st_name else "", info, shndx, value, size))
-    return entries
+    rows = obj[table.offset:table.offset + table.size // _SYM.size * _SYM.size]
+    if len(rows) != table.size // _SYM.size * _SYM.size:
+        raise ValueError("the symbol table runs past the end of the object")
+    return [(names_at + st_name if st_name else None, info, shndx, value, size)
+            for st_name, info, _, shndx, value, size in _SYM.iter_unpack(rows)]
 
 
-def _symbols(entries, sections, resolve, commons):
-    """(the address of every symbol table entry, {name: address} of the global symbols the object defines).
-    ``commons``: the addresses given to the common symbols, by entry."""
+def _symbols(obj, entries, sections, resolve, commons, wanted=None):
+    """(the address of every symbol table entry, {name: address} of the global symbols the object defines, those
+    in ``wanted`` only unless it is None). ``commons``: the addresses given to the common symbols, by entry."""
     addresses, defined = [], {}
-    for k, (name, info, shndx, value, _) in enumerate(entries):
+    wanted = None if wanted is None else {name.encode() for name in wanted}
+    for k, (name_at, info, shndx, value, _) in enumerate(entries):
         kind = info & 0xF
         if kind == STT_TLS:
-            raise Unsupported(f"thread-local symbol {name!r}")
+            raise Unsupported(f"thread-local symbol {_name(obj, name_at)!r}")
         if shndx == SHN_UNDEF:
+            name = _name(obj, name_at)
             address = resolve(name) if name else 0
             if address is None:
                 raise Unsupported(f"undefined symbol {name!r}")
@@ -160,20 +168,28 @@ def _symbols(entries, sections, resolve, commons):
         elif shndx == SHN_ABS:
             address = value
         elif shndx >= SHN_LORESERVE:
-            raise Unsupported(f"symbol {name!r} in special section {shndx:#x}")
+            raise Unsupported(f"symbol {_name(obj, name_at)!r} in special section {shndx:#x}")
         else:
             base = sections[shndx].address
             address = None if base is None else base + value      # None: in a section not loaded (.eh_frame)
-        if address is not None and shndx != SHN_UNDEF and info >> 4 != 0 and kind != STT_SECTION and name:
-            defined[name] = address
+        if address is not None and shndx != SHN_UNDEF and info >> 4 != 0 and kind != STT_SECTION and name_at:
+            name = obj[name_at:obj.index(b"\0", name_at)]
+            if wanted is None or name in wanted:
+                defined[name.decode()] = address
         addresses.append(address)
     return addresses, defined
 
 
+def _name(obj, at):
+    return "" if at is None else _string(obj, at)
+
+
 def _relocate(obj, rela, target, image, symbols):
     at = target.offset_in_image
-    for k in range(rela.size // _RELA.size):
-        offset, info, addend = _RELA.unpack_from(obj, rela.offset + k * _RELA.size)
+    rows = obj[rela.offset:rela.offset + rela.size // _RELA.size * _RELA.size]
+    if len(rows) != rela.size // _RELA.size * _RELA.size:
+        raise ValueError(f"the relocations of {target.name} run past the end of the object")
+    for offset, info, addend in _RELA.iter_unpack(rows):
         kind, symbol = info & 0xFFFFFFFF, info >> 32
         if kind == R_X86_64_NONE:
             continue
@@ -182,16 +198,15 @@ def _relocate(obj, rela, target, image, symbols):
         s = symbols[symbol]
         if s is None:
             raise Unsupported(f"a relocation in {target.name} against a section that is not loaded")
-        place = target.address + offset
         if kind == R_X86_64_64:
-            struct.pack_into("<Q", image, at + offset, (s + addend) & 0xFFFFFFFFFFFFFFFF)
+            _U64.pack_into(image, at + offset, (s + addend) & 0xFFFFFFFFFFFFFFFF)
         elif kind == R_X86_64_PC64:
-            struct.pack_into("<Q", image, at + offset, (s + addend - place) & 0xFFFFFFFFFFFFFFFF)
+            _U64.pack_into(image, at + offset, (s + addend - target.address - offset) & 0xFFFFFFFFFFFFFFFF)
         elif kind in (R_X86_64_PC32, R_X86_64_PLT32):
-            value = s + addend - place
+            value = s + addend - target.address - offset
             if not -2 ** 31 <= value < 2 ** 31:
                 raise Unsupported(f"a 32-bit PC-relative relocation out of range in {target.name}")
-            struct.pack_into("<i", image, at + offset, value)
+            _I32.pack_into(image, at + offset, value)
         else:
             raise Unsupported(f"relocation type {kind} in {target.name}")
 

@@ -249,7 +249,8 @@ About 8 MB each."""
 
 _DIGEST = re.compile(r"(?:(?P<module>\w+)-)?(?P<digest>[0-9a-f]{20})")
 _OWN_FILES = {
-    "native": re.compile(r"[\w.]+-[0-9a-f]{20}\.json(?:\.\d+\.\d+\.tmp)?"),   # native._stem's records
+    # native's kernel records (.kernel; .json before), its machine records, and their interrupted writes
+    "native": re.compile(r"[\w.]+-[0-9a-f]{20}\.(?:kernel|json)(?:\.\d+\.\d+\.tmp)?"),
     "numba": re.compile(r"[\w.]+-\d+\.py\d+(?:\.\d+)?\.nb[ic]"),               # numba's index and data files
 }
 """The files this cache writes in a version's folders: nothing else is removed from them."""

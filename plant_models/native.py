@@ -7,8 +7,8 @@ registry) and tearing it down at exit cost about 0.9 s per process, for a plant 
 How. A kernel's first call with a new signature (the types of its arguments, as numba would type them) compiles a
 C-callable wrapper with ``numba.cfunc``: it rebuilds each array from a pointer and its shape, calls the kernel's
 njit dispatcher (which numba compiles and inlines as always) and writes the results to a buffer. The wrapper's
-machine code, one object file holding the kernel and everything it calls, is saved in ``native_dir()`` inside a JSON
-record with its signature, results and entry symbol. Every later call in this process, and every call in a later
+machine code, one object file holding the kernel and everything it calls, is saved in ``native_dir()`` as a record
+(``<kernel>-<key>.kernel``: a line of JSON with its signature, results and entry symbol, then the object's bytes). Every later call in this process, and every call in a later
 process, loads that object (:func:`loader`: ``plant_models.elf`` on x86-64 Linux, which needs no LLVM, else
 llvmlite's MCJIT; ``numba._helperlib`` and the NRT supply the few C helpers the code refers to) and calls it through
 ctypes, which releases the GIL like ``nogil=True``. numba itself is imported only to compile, and for an argument
@@ -19,7 +19,6 @@ llvmlite versions and the same CPU (triple, name and features): what numba's own
 the CPU is kept per host in the version's folder, so that a process that loads without LLVM need not import it.
 """
 
-import base64
 import ctypes
 import hashlib
 import json
@@ -248,7 +247,48 @@ _MACHINE_RECORD = "machine"
 
 def is_kernel_record(name):
     """Whether the file ``name`` in a version's folder is a kernel's record (not a host's machine record)."""
-    return name.endswith(".json") and not name.startswith(_MACHINE_RECORD + "-")
+    return name.endswith(KERNEL_SUFFIX)
+
+
+KERNEL_SUFFIX = ".kernel"
+_KERNEL_MAGIC = b"HCM-KERNEL 1\n"
+
+
+def kernel_record_path(folder, kernel_name, codes, machine):
+    """Where the record of ``kernel_name`` at ``codes`` on ``machine`` is kept in ``folder``."""
+    return os.path.join(folder, _stem(kernel_name, codes, machine) + KERNEL_SUFFIX)
+
+
+def read_kernel_record(path):
+    """A kernel's record: its header (kernel, codes, returns, tuple, symbol) with ``object``, the object file's bytes
+    (None when the kernel's results are not scalars); None if the file is missing, not a whole record or damaged.
+    The object is stored as it is, after one line of JSON: reading it is one read, not a JSON string and base64."""
+    try:
+        with open(path, "rb") as f:
+            data = f.read()
+    except OSError:
+        return None
+    if not data.startswith(_KERNEL_MAGIC):
+        return None
+    end = data.find(b"\n", len(_KERNEL_MAGIC))
+    if end < 0:
+        return None
+    try:
+        record = json.loads(data[len(_KERNEL_MAGIC):end])
+    except ValueError:
+        return None
+    if not isinstance(record, dict) or "returns" not in record:
+        return None
+    obj = data[end + 1:]
+    if len(obj) != record.get("size", 0):
+        return None                               # cut short (or grown) since it was written whole
+    record["object"] = obj if record["returns"] is not None else None
+    return record
+
+
+def _write_kernel_record(path, record, obj):
+    header = dict(record, size=len(obj))
+    _write_atomically(path, _KERNEL_MAGIC + json.dumps(header).encode() + b"\n" + obj)
 
 
 def _stem(name, codes, machine):
@@ -289,15 +329,15 @@ class Library:
         with self._lock:
             if self._machine is None:
                 self._machine = _machine_of_host(self.folder)
-            path = os.path.join(self.folder, _stem(kernel.qualified_name, codes, self._machine) + ".json")
-            record = _read_record(path, "returns")
+            path = kernel_record_path(self.folder, kernel.qualified_name, codes, self._machine)
+            record = read_kernel_record(path)
             for attempt in (1, 2):
                 if record is None:
                     record = _compile(kernel, codes, path)
                 if record["returns"] is None:
                     raise Fallback("results")
                 try:
-                    address = self._load(base64.b64decode(record["object"]), record["symbol"])
+                    address = self._load(record["object"], record["symbol"])
                     break
                 except (RuntimeError, ValueError, KeyError, TypeError):
                     if attempt == 2:
@@ -308,7 +348,7 @@ class Library:
     def _load(self, obj, symbol):
         if loader() == "elf":
             try:
-                address = elf.load(obj, _resolve).get(symbol)
+                address = elf.load(obj, _resolve, (symbol,)).get(symbol)
             except elf.Unsupported:
                 address = None
             if address is not None:
@@ -335,9 +375,9 @@ class Library:
 
 
 def _read_record(path, key):
-    """The record at ``path`` (a kernel's: its signature, results, entry symbol and object code; or a host's
-    machine), or None if it is missing, does not parse or lacks ``key``. One file, replaced whole: a reader never
-    pairs one compile's symbol with another's object."""
+    """The JSON record at ``path`` (a host's machine), or None if it is missing, does not parse or lacks ``key``.
+    Records are replaced whole (:func:`_write_atomically`): a reader never pairs one compile's symbol with another's
+    object."""
     try:
         with open(path) as f:
             record = json.load(f)
@@ -422,7 +462,8 @@ def _wrapper_source(codes, returns, as_tuple):
 
 
 def _compile(kernel, codes, path):
-    """Compile ``kernel`` at ``codes`` with numba and write its record to ``path``; returns the record."""
+    """Compile ``kernel`` at ``codes`` with numba and write its record to ``path``; returns the record (as
+    :func:`read_kernel_record` reads it)."""
     from plant_models import jit
 
     numba = jit.numba_module()
@@ -442,10 +483,11 @@ def _compile(kernel, codes, path):
         wrapper = numba.cfunc(sig, nopython=True, error_model="numpy")(namespace["w"])
         obj, _bitcode = wrapper._library.serialize_using_object_code()[2]
         record["symbol"] = wrapper.native_name
-        record["object"] = base64.b64encode(obj).decode("ascii")
+    else:
+        obj = b""
     os.makedirs(os.path.dirname(path), exist_ok=True)
-    _write_atomically(path, json.dumps(record).encode())
-    return record
+    _write_kernel_record(path, record, obj)
+    return dict(record, size=len(obj), object=obj if returns is not None else None)
 
 
 # --- the run-time the loaded code calls: numba's C helpers, without numba --------------------------------------
@@ -483,9 +525,19 @@ def _runtime_symbols():
 
 def _resolve(name):
     """The address of a symbol a loaded object uses: numba's run-time's (:func:`_runtime_symbols`) first, as MCJIT
-    looks up the symbols registered with it before the process's; then the process's (libc, libm, the C API)."""
-    address = _runtime_symbols().get(name)
-    return elf.process_symbol(name) if address is None else address
+    looks up the symbols registered with it before the process's; then the process's (libc, libm, the C API). Kept
+    once found: every kernel's object asks for much the same few dozen."""
+    address = _RESOLVED.get(name)
+    if address is None:
+        address = _runtime_symbols().get(name)
+        if address is None:
+            address = elf.process_symbol(name)
+        if address is not None:
+            _RESOLVED[name] = address
+    return address
+
+
+_RESOLVED = {}
 
 
 def _runtime():

@@ -1,8 +1,6 @@
 """The ELF loader (plant_models/elf.py): numba's object files placed without LLVM, the same code as MCJIT runs, and
 everything it does not do handed to llvmlite."""
 
-import base64
-import json
 import os
 import struct
 import subprocess
@@ -28,9 +26,8 @@ def _record():
     valve.command_at(TIMES, VALUES, 4, 0.2)
     library = jit._library()
     machine = native._machine_of_host(library.folder)
-    path = os.path.join(library.folder, native._stem(valve.command_at.qualified_name, CODES, machine) + ".json")
-    with open(path) as f:
-        return json.load(f)
+    return native.read_kernel_record(native.kernel_record_path(library.folder, valve.command_at.qualified_name, CODES,
+                                                               machine))
 
 
 def _call(address):
@@ -51,7 +48,7 @@ def _mapping(address):
 
 def test_a_loaded_kernel_answers_as_its_python_function_from_memory_never_writable_and_executable():
     record = _record()
-    symbols = elf.load(base64.b64decode(record["object"]), native._resolve)
+    symbols = elf.load(record["object"], native._resolve)
     address = symbols[record["symbol"]]
     expected = [valve.command_at.py_func(TIMES, VALUES, 4, t) for t in (-0.1, 0.05, 0.1, 0.27, 1.0)]
     assert _call(address) == expected
@@ -72,7 +69,7 @@ def _first_relocation(obj):
 
 
 def test_what_the_loader_does_not_do_is_refused_not_guessed():
-    obj = base64.b64decode(_record()["object"])
+    obj = _record()["object"]
     machine_at, info_at = 18, _first_relocation(obj) + 8        # e_machine; the first RELA entry's r_info
     info = struct.unpack_from("<Q", obj, info_at)[0]
     cases = {
@@ -91,7 +88,7 @@ def test_what_the_loader_does_not_do_is_refused_not_guessed():
 def test_an_object_refused_after_its_memory_was_allocated_gives_the_memory_back(monkeypatch):
     # An unknown relocation type and an undefined symbol are found after the two mappings were made: each is unmapped
     # again (munmap answers 0 for exactly those addresses and sizes), and nothing else is.
-    obj = base64.b64decode(_record()["object"])
+    obj = _record()["object"]
     info_at = _first_relocation(obj) + 8
     info = struct.unpack_from("<Q", obj, info_at)[0]
     allocated, released = [], []                # (address, size); ((address, size), munmap's status)
@@ -122,7 +119,7 @@ def test_an_object_refused_after_its_memory_was_allocated_gives_the_memory_back(
 
 
 def test_an_object_the_loader_refuses_is_loaded_by_llvmlite_with_the_same_answers(monkeypatch):
-    def refuse(obj, resolve):
+    def refuse(obj, resolve, wanted=None):
         raise elf.Unsupported("as if it used a relocation the loader does not know")
 
     library = native.Library(jit._library().folder)

@@ -95,10 +95,11 @@ def test_a_cold_cache_is_announced_once_it_is_warm_not(tmp_path, monkeypatch, ca
     assert err.count("\n") == 1 and "compiling the plant's kernels" in err and str(tmp_path) in err
     folder = Path(jit.native_dir())
     folder.mkdir(parents=True)
-    (folder / "stepper.plant_steps-0123.json.12.0.tmp").write_bytes(b"")
-    notice_compilation()                         # a record being written: still cold
+    (folder / "stepper.plant_steps-0123.kernel.12.0.tmp").write_bytes(b"")
+    (folder / "machine-0123.json").write_text("{}")
+    notice_compilation()                         # a record being written, a host's machine record: still cold
     assert "compiling" in capsys.readouterr().err
-    (folder / "stepper.plant_steps-0123.json").write_text("{}")
+    (folder / "stepper.plant_steps-0123.kernel").write_text("{}")
     notice_compilation()
     assert capsys.readouterr().err == ""
 

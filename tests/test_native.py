@@ -1,7 +1,6 @@
 """The native route (plant_models/native.py): numba's machine code loaded by llvmlite, against numba's own route and
 the Python functions, for the calls it takes and the ones it hands to numba."""
 
-import json
 import os
 import pickle
 import subprocess
@@ -140,11 +139,14 @@ def test_a_damaged_record_is_compiled_again(tmp_path):
     # the cold start (this code's first compile) kept the KEEP_VERSIONS - 1 most recently used other versions
     assert [p.exists() for p in old] == [False, False] + [True] * (jit.KEEP_VERSIONS - 1)
     folder = Path(env["HCM_CACHE_DIR"]) / "native" / jit.kernel_sources_digest()
-    record, = folder.glob("valve.command_at-*.json")
-    assert json.loads(record.read_text())["returns"] == ["f"]
-    record.write_text('{"kernel": "valve.comm')
-    assert run() == ["3.0"]
-    assert json.loads(record.read_text())["returns"] == ["f"]
+    record, = folder.glob("valve.command_at-*.kernel")
+    assert native_module.read_kernel_record(record)["returns"] == ["f"]
+    whole = record.read_bytes()
+    for damaged in (b'{"kernel": "valve.comm', whole[:len(whole) // 2], whole.replace(b'"returns"', b'"returnz"')):
+        record.write_bytes(damaged)
+        assert native_module.read_kernel_record(record) is None
+        assert run() == ["3.0"]
+        assert native_module.read_kernel_record(record)["returns"] == ["f"]
 
 
 BROKEN = """
@@ -202,8 +204,9 @@ def test_the_cache_keeps_the_most_recently_used_code_versions_only(tmp_path):
     def version(digest, age_s, modules=("stepper", "dirk")):
         native = tmp_path / "native" / digest
         native.mkdir(parents=True)
-        (native / f"stepper.plant_step-{'1' * 20}.json").write_text("{}")
-        (native / f"stepper.plant_step-{'1' * 20}.json.123.456.tmp").write_text("{")      # an interrupted write
+        (native / f"stepper.plant_step-{'1' * 20}.kernel").write_text("{}")
+        (native / f"stepper.plant_step-{'1' * 20}.kernel.123.456.tmp").write_text("{")    # an interrupted write
+        (native / f"stepper.plant_step-{'2' * 20}.json").write_text("{}")               # an older code's record
         paths = [native]
         for m in modules:
             folder = tmp_path / "numba" / f"{m}-{digest}"
@@ -230,7 +233,7 @@ def test_the_cache_keeps_the_most_recently_used_code_versions_only(tmp_path):
     removed = jit.prune_versions(str(tmp_path), current, keep=4)
     assert sorted(removed) == sorted(digests[2:6])
     kept = [current, digests[6], digests[0], digests[1]]
-    assert all(p.is_dir() and len(list(p.iterdir())) == 2 for d in kept for p in made[d])
+    assert all(p.is_dir() and len(list(p.iterdir())) == (3 if p.parent.name == "native" else 2) for d in kept for p in made[d])
     assert not any(p.exists() for d in removed for p in made[d] if p != foreign.parent)
     assert [p.name for p in foreign.parent.iterdir()] == ["my_notes.txt"]   # only the cache's own files went
     assert all(p.exists() for p in mine)
