@@ -35,7 +35,6 @@ step is redone smaller. Every block must be able to roll back.
 """
 
 import bisect
-import itertools
 import math
 import operator
 from dataclasses import dataclass, field
@@ -372,13 +371,9 @@ class Master:
             return None
         record = [(0, p) if b == block.name else (1, (self.diagram.blocks[b], p)) for b, p in self._record]
         ports = [p for kind, p in record if kind == 0]
-        # a recorded row from the block's row followed by the sources' held values
-        order, n_block, n_held = [], 0, len(ports)
-        for kind, _ in record:
-            order.append(n_block if kind == 0 else n_held)
-            n_block, n_held = n_block + (kind == 0), n_held + (kind != 0)
-        self._batch_order = (operator.itemgetter(*order) if len(order) > 1
-                             else (lambda row: row[:len(order)]))
+        # a recorded row: the block's columns and the sources' held values, at these places of the record
+        self._batch_columns = ([k for k, (kind, _) in enumerate(record) if kind == 0],
+                               [k for k, (kind, _) in enumerate(record) if kind != 0])
         return block, [b for b in others if b.outputs], [b for b in others if not b.outputs], record, ports
 
     # --- running ---------------------------------------------------------------------------------------------------
@@ -578,15 +573,18 @@ class Master:
     def _advance_spans(self, n_end):
         """The same steps as :meth:`_advance_fixed`, taken span by span: between two breakpoints nothing the block
         reads can change and nothing reads it, so its steps over the span (at most SPAN_POINTS of them) are one
-        ``do_steps`` call, which returns every step's recorded outputs (the same numbers as stepping it point by
-        point). The sources step once at the span's start (their values over it), the observers once at its end."""
+        ``do_steps`` call, which returns every step's recorded outputs as the rows of an array (the same numbers as
+        stepping it point by point). The sources step once at the span's start (their values over it), the
+        observers once at its end. The span's rows go to the recorder as one table where it takes tables
+        (``add_table``), else row by row."""
         block, sources, observers, record, ports = self._batch
         names, reads = next((n, r) for b, n, r, _ in self._plan if b is block)
+        add_table = getattr(self._recorder, "add_table", None)
         while self.n < n_end:
             n0, nb = self.n, self._next_instant(self.n, n_end)
             nb = min(nb, n0 + SPAN_POINTS * self.step_ticks)
-            points = list(range(n0 + self.step_ticks, nb, self.step_ticks)) + [nb]
-            starts = [n0] + points[:-1]
+            ends = np.append(np.arange(n0 + self.step_ticks, nb, self.step_ticks, dtype=np.int64), nb)
+            starts = np.concatenate(([n0], ends[:-1]))
             t, span = self.time_at(n0), (nb - n0) * self.tick_s
             for src in sources:
                 src.do_step(t, span)
@@ -595,20 +593,51 @@ class Master:
                 if values != self._held.get(block.name):
                     block.set_inputs(names, values)
                     self._held[block.name] = values
-            rows = block.do_steps([self.time_at(k) for k in starts],
-                                  [(b - a) * self.tick_s for a, b in zip(starts, points)], ports)
+            steps = (ends - starts) * self.tick_s
+            outputs = block.do_steps(self.times_at(starts), steps, ports)
             for obs in observers:
                 obs.do_step(t, span)
             self.n = nb
             if self._keep:
                 held = [p[0].get_output(p[1]) for kind, p in record if kind != 0]        # the sources'
-                self._check_row(list(itertools.chain.from_iterable(rows)) + held, self.time)
-                arrange = self._batch_order
-                for a, b, row in zip(starts, points, rows):
-                    self._steps.append((b - a) * self.tick_s)
-                    self._times.append(self.time_at(b))
-                    self._rows.append(list(arrange(row + held)))
+                if not all(isinstance(v, (int, float)) for v in held):   # a text among them: rows of objects
+                    table = np.empty((len(ends), len(record)), dtype=object)
+                    table[:, self._batch_columns[0]] = outputs
+                    table[:, self._batch_columns[1]] = held
+                    for row in table.tolist():
+                        self._check_row(row, self.time)
+                    self._steps.extend(steps.tolist())
+                    self._times.extend(self.times_at(ends).tolist())
+                    self._rows.extend(table.tolist())
+                    continue
+                table = np.empty((len(ends), len(record)))
+                table[:, self._batch_columns[0]] = outputs
+                table[:, self._batch_columns[1]] = held
+                self._check_table(table, self.time)
+                self._steps.extend(steps.tolist())
+                if add_table is not None:
+                    add_table(self.times_at(ends), table)
+                else:
+                    self._times.extend(self.times_at(ends).tolist())
+                    self._rows.extend(table.tolist())
         return False
+
+    def times_at(self, ns):
+        """:meth:`time_at` of each tick of the integer array ``ns``, as an array: one IEEE division of integers
+        below 2**53 is correctly rounded, as Python's division of its integers is (above, Python's is used)."""
+        a, b, c = self._time_terms
+        top = a + int(ns[-1]) * b if len(ns) else 0
+        if max(abs(a), abs(top), c) < 2 ** 53:
+            return (a + ns.astype(np.float64) * b) / c
+        return np.array([self.time_at(int(n)) for n in ns])
+
+    def _check_table(self, table, t):
+        """Raise NumericalError naming the first recorded output in ``table`` (rows of a span) that is not finite."""
+        bad = np.flatnonzero(~np.isfinite(table.ravel()))
+        if bad.size:
+            k = int(bad[0]) % table.shape[1]
+            value = float(table.ravel()[bad[0]])
+            raise NumericalError(f"{self.settings.record[k]} = {value} by t = {t!r} s: the simulation blew up")
 
     # --- adaptive step: step doubling with rollback --------------------------------------------------------------
     def save(self):

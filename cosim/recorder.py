@@ -2,7 +2,9 @@
 
 The master records one row (the ``MasterSettings.record`` outputs) per accepted communication point. It asks its
 recorder for two lists, ``times, rows = recorder.open(names, expected_rows)``, appends each point's time and then
-its row, and at the end calls ``recorder.close() -> (time array, {name: array})``, the signals it keeps.
+its row, and at the end calls ``recorder.close() -> (time array, {name: array})``, the signals it keeps. A recorder
+with ``add_table(times, table)`` is handed the rows of a span of points as one float array instead (the master's
+spans, ``cosim.master``), after the rows appended before it.
 
 * :class:`MemoryRecorder` (the default) keeps every row: fine for the runs tests and scripts make.
 * :class:`StreamingRecorder` writes each row to ``timeseries.csv`` (in the output folder being written) in chunks,
@@ -54,19 +56,35 @@ def format_rows(t, block):
 
 
 class MemoryRecorder:
-    """Keeps every recorded row in memory."""
+    """Keeps every recorded row in memory: rows as they are appended, tables as they are added, in order."""
 
     def open(self, names, expected_rows=None):
         self.names = tuple(names)
         self.times, self.rows = [], []
+        self._parts = []                  # (times, {name: column}) of the rows and tables so far, in order
         return self.times, self.rows
 
+    def add_table(self, times, table):
+        """The rows of ``table`` (a float array, a column per name) at ``times``, after the rows appended so far."""
+        self._take_rows()
+        self._parts.append((np.asarray(times, dtype=float), dict(zip(self.names, np.asarray(table).T))))
+
+    def _take_rows(self):
+        if self.times:
+            columns = list(zip(*self.rows)) if self.rows and self.rows[0] else [()] * len(self.names)
+            self._parts.append((np.asarray(self.times), {n: np.asarray(c) for n, c in zip(self.names, columns)}))
+            del self.times[:], self.rows[:]
+
     def close(self):
-        columns = list(zip(*self.rows)) if self.rows and self.rows[0] else [()] * len(self.names)
-        return np.asarray(self.times), {name: np.asarray(col) for name, col in zip(self.names, columns)}
+        self._take_rows()
+        if len(self._parts) != 1:           # joined once: closed again (read again), the same arrays
+            time = np.concatenate([t for t, _ in self._parts]) if self._parts else np.asarray([])
+            self._parts = [(time, {n: np.concatenate([c[n] for _, c in self._parts]) if self._parts
+                                   else np.asarray([]) for n in self.names})]
+        return self._parts[0]
 
     def abort(self):
-        self.times, self.rows = [], []
+        self.times, self.rows, self._parts = [], [], []
 
 
 class _Rows(list):
@@ -152,6 +170,11 @@ class StreamingRecorder:
                               f"points and {_size(free)} is free there; shorten duration_s, lengthen "
                               f"macro_step_ms, or write elsewhere")
 
+    def add_table(self, times, table):
+        """The rows of ``table`` (a float array, a column per name) at ``times``, after the rows appended so far."""
+        self._drain()
+        self._take(np.asarray(times, dtype=float), np.asarray(table, dtype=float))
+
     def _drain(self):
         n = min(len(self.times), len(self.rows))
         if n == 0:
@@ -159,6 +182,11 @@ class StreamingRecorder:
         t = np.asarray(self.times[:n], dtype=float)
         block = np.asarray(self.rows[:n], dtype=float).reshape(n, len(self.names))
         del self.times[:n], self.rows[:n]
+        self._take(t, block)
+
+    def _take(self, t, block):
+        """Write the rows of ``block`` at ``t`` out and fold them into what is kept."""
+        n = len(t)
         if self._file is not None:
             self._file.write(format_rows(t, block[:, self.written]))
             self.bytes_written = self._file.tell()

@@ -346,8 +346,9 @@ class GripperPlant:
 
     def do_steps(self, t_starts, hs, names):
         """Steps (t_starts[k] -> t_starts[k] + hs[k], consecutive, the first at the plant's time) with the inputs
-        held, in one compiled call; returns each step's ``get_outputs(names)`` as a list of rows. The same arithmetic,
-        and so the same numbers, as ``do_step`` and ``get_outputs`` after each step."""
+        held, in one compiled call; returns each step's ``get_outputs(names)`` as row k of a float array (a boolean
+        output as 0.0 / 1.0). The same arithmetic, and so the same numbers, as ``do_step`` and ``get_outputs`` after
+        each step."""
         t_starts, hs = np.asarray(t_starts, dtype=float), np.asarray(hs, dtype=float)
         if abs(t_starts[0] - self.time) > 1e-12 * max(1.0, abs(t_starts[0])):
             raise ValueError(f"do_steps from t={t_starts[0]} s but the plant is at {self.time} s")
@@ -356,6 +357,7 @@ class GripperPlant:
         self._check(float(t_starts[0]), self.x)
         n = len(t_starts)
         outs = np.empty((n, len(self._k_out)))
+        table = np.empty((n, len(names)))
         ev = np.zeros((EVENT_CAPACITY + 8 * n, 3))
         A, b, bhat, c = self._tab
         done = 0
@@ -368,11 +370,7 @@ class GripperPlant:
                                             self._h, self._look, seg, buf, pts, self._k_out, outs[done:])
             if k:                                    # a call that failed on its first step took none
                 ends = t_starts[done:done + k] + hs[done:done + k]
-                rows = self._rows_from(outs[done:done + k], ends, ev[:n_ev[0]].tolist(), names)
-                if done == 0:
-                    out_rows = rows
-                else:
-                    out_rows += rows
+                self._table_from(outs[done:done + k], ends, ev[:n_ev[0]].tolist(), names, table[done:done + k])
             done += k
             if status == stepper.FAIL_CAPACITY:
                 t0 = float(t_starts[done])
@@ -385,11 +383,11 @@ class GripperPlant:
         self.time = float(t_starts[-1] + hs[-1])
         self._check(self.time, self.x)
         self._values = None
-        return out_rows
+        return table
 
-    def _rows_from(self, outs, ends, events, names):
-        """get_outputs(names) rows from the kernel's output rows at the step ends, the events taken in order (those
-        pending from earlier steps first; those past the last end stay pending): the same values as
+    def _table_from(self, outs, ends, events, names, table):
+        """get_outputs(names) rows into ``table`` from the kernel's output rows at the step ends, the events taken in
+        order (those pending from earlier steps first; those past the last end stay pending): the same values as
         :meth:`_outputs_list` after each step, a column at a time."""
         n, pos = len(ends), self._pos
         timing = {"left_open_time": np.empty(n), "contact_time": np.empty(n)}
@@ -405,8 +403,7 @@ class GripperPlant:
         self._values = None
         finger = self.finger.output_columns(self, outs)
         ref = self.reference
-        columns = []
-        for name in names:
+        for j, name in enumerate(names):
             i = pos[name]
             if name in timing:
                 col = timing[name]
@@ -418,8 +415,7 @@ class GripperPlant:
                 col = outs[:, self._kmap[i]]
             else:
                 col = np.zeros(n)
-            columns.append((col.astype(bool) if i in self._bools else col).tolist())
-        return [list(r) for r in zip(*columns)] if columns else [[] for _ in range(n)]
+            table[:, j] = col.astype(bool) if i in self._bools else col
 
     def step_chambers(self, t0, t1):
         """Advance the state array, the valves and the histories from t0 to t1 (the plant's method), then write

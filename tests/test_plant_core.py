@@ -95,7 +95,7 @@ def test_many_steps_in_one_kernel_call_are_the_same_steps(monkeypatch):
     h, n = 5e-4, 1200
     t = np.arange(n) * h
     at = {round(tc / h): cmds for tc, cmds in DEMO_COMMANDS.items()}
-    rows_one, rows_many = [], []
+    rows_one, tables = [], []
     for k in range(n):
         for name, value in at.get(k, {}).items():
             one.set_input(name, value)
@@ -105,8 +105,10 @@ def test_many_steps_in_one_kernel_call_are_the_same_steps(monkeypatch):
     for lo, hi in zip([0] + marks, marks + [n]):
         for name, value in at.get(lo, {}).items():
             many.set_input(name, value)
-        rows_many += many.do_steps(t[lo:hi], np.full(hi - lo, h), names)
-    assert rows_many == rows_one
+        tables.append(many.do_steps(t[lo:hi], np.full(hi - lo, h), names))
+    table = np.concatenate(tables)
+    assert table.dtype == np.float64 and table.shape == (n, len(names))
+    assert table.tolist() == [[float(v) for v in row] for row in rows_one]       # a boolean as 0.0 / 1.0
     assert many.events == one.events and len(one.events) >= 3
     held = [r[names.index("payload_held")] for r in rows_one]
     assert any(held) and not all(held) and all(isinstance(v, bool) for v in held)
@@ -209,7 +211,7 @@ def test_an_event_located_past_the_clock_waits_for_it_and_an_input_change_drops_
 
     spans = _opened(demo)
     rows = spans.do_steps([spans.time, onset - LEAD], [onset - LEAD - spans.time, 2 * LEAD], ["left_open_time"])
-    assert rows[0] == [-1.0] and abs(rows[1][0] - onset) < 1e-9
+    assert rows[0, 0] == -1.0 and abs(rows[1, 0] - onset) < 1e-9
 
     dropped = _opened(demo)
     dropped.do_step(dropped.time, onset - LEAD - dropped.time)
