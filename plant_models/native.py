@@ -20,6 +20,7 @@ the CPU is kept per host in the version's folder, so that a process that loads w
 """
 
 import ctypes
+import functools
 import hashlib
 import json
 import os
@@ -220,8 +221,9 @@ def _machine_of_host(folder):
     return record
 
 
+@functools.cache
 def _numba_folder():
-    """The installed numba package's folder, found without importing it."""
+    """The installed numba package's folder, found without importing it (once: finding it walks sys.path)."""
     import importlib.util
 
     return os.path.dirname(importlib.util.find_spec("numba").origin)
@@ -232,6 +234,7 @@ def _numba_version():
     return _package_version("numba")
 
 
+@functools.cache
 def _package_version(name):
     """The installed version of the package ``name`` beside numba, from its dist-info folder's name."""
     site = os.path.dirname(_numba_folder())
