@@ -84,6 +84,11 @@ class FirmwareNode:
             return float(FIRMWARE_STATE.index(self.firmware.state_name()))
         return self.ports.commands[name]
 
+    def get_outputs(self, names):
+        """:meth:`output` of each of ``names`` (the master reads and records them every step)."""
+        commands = self.ports.commands
+        return [commands[n] if n in commands else self.output(n) for n in names]
+
     def do_step(self, t, h):
         self.time = t
         self.firmware.step()

@@ -51,6 +51,15 @@ MAX_TICKS_PER_STEP = 1_000_000
 TIME_TOLERANCE = 1e-10  # s: a time this close to a communication point is on it (advance_to / advance_until)
 
 
+def _reader(reads):
+    """A function returning the values of the (source block, output port) pairs ``reads``, in order: one bulk read
+    (``get_outputs``) where they are all one block's, else a read per port."""
+    if len({id(src) for src, _ in reads}) == 1:
+        src, ports = reads[0][0], [p for _, p in reads]
+        return lambda: src.get_outputs(ports)
+    return lambda: [src.get_output(p) for src, p in reads]
+
+
 @dataclass(frozen=True)
 class AdaptiveStep:
     """Step-doubling control of the communication step on ``outputs`` ("block.port", Real)."""
@@ -347,9 +356,8 @@ class Master:
         self._plan = []
         for b in self.blocks:
             wired = [i for i in b.inputs if (b.name, i) in sources]
-            reads = [sources[(b.name, i)] for i in wired]
             period = None if b.sample_time is None else float(b.sample_time.period)
-            self._plan.append((b, wired, reads, period))
+            self._plan.append((b, wired, _reader([sources[(b.name, i)] for i in wired]), period))
         self._batch = self._batch_plan(sources)
 
     def _batch_plan(self, sources):
@@ -396,7 +404,7 @@ class Master:
         self._held = {}  # block name -> the input values last set on it (see _step)
         for b, names, reads, _ in self._plan:
             if names:
-                self._held[b.name] = [src.get_output(p) for src, p in reads]
+                self._held[b.name] = reads()
                 b.set_inputs(names, self._held[b.name])
         self.n = 0
         self._m = self.step_ticks                    # the adaptive step, ticks, carried from call to call
@@ -462,7 +470,7 @@ class Master:
         h = m * self.tick_s
         held = self._held  # a block's inputs hold (zero-order) between steps: set only those that changed
         if self.settings.order == "jacobi":
-            due = [(b, names, [src.get_output(p) for src, p in reads], period)
+            due = [(b, names, reads(), period)
                    for b, names, reads, period in self._plan if period is None or self._due(b.name, n)]
             for b, names, values, period in due:
                 if names and values != held.get(b.name):
@@ -474,7 +482,7 @@ class Master:
                 if period is not None and not self._due(b.name, n):
                     continue
                 if names:
-                    values = [src.get_output(p) for src, p in reads]
+                    values = reads()
                     if values != held.get(b.name):
                         b.set_inputs(names, values)
                         held[b.name] = values
@@ -589,7 +597,7 @@ class Master:
             for src in sources:
                 src.do_step(t, span)
             if names:
-                values = [src.get_output(p) for src, p in reads]
+                values = reads()
                 if values != self._held.get(block.name):
                     block.set_inputs(names, values)
                     self._held[block.name] = values
