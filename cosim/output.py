@@ -1,7 +1,8 @@
 """Writing a run's results into an output folder (``controller.outdir`` makes it safe and atomic).
 
-``hcm run`` streams ``timeseries.csv`` as it goes (``cosim.recorder.StreamingRecorder``); ``write_results`` adds the
-summary, the plot and the CAN log, and writes the time series too when the run kept it in memory.
+``hcm run`` streams ``timeseries.csv`` as it goes (``cosim.recorder.StreamingRecorder``), or, a run short enough to
+keep whole, has its recorder write it here; ``write_results`` adds the summary, the plot and the CAN log, and writes
+the time series too when the run kept it in memory.
 """
 
 import csv
@@ -20,16 +21,19 @@ def write_results(folder, result, plot=True, before_summary=None):
     """Write timeseries.csv (unless streamed), plot.png, the CAN log and, last, summary.json into ``folder``.
 
     ``plot``: True draws it here, False leaves it out, or a ``cosim.plot_worker.PlotWorker``, which draws while the
-    rest is written and an error estimate the run left to do (``RunResult.complete_estimate``) is made here.
+    rest is written (the time series, the CAN log) and an error estimate the run left to do
+    (``RunResult.complete_estimate``) is made here.
     ``before_summary(summary)``: called just before summary.json is written (the whole run's timing,
     ``cosim.timing.finish``).
     """
     folder = Path(folder)
     worker = None if plot is True or plot is False else plot
-    if not result.streamed:
-        write_timeseries(folder / "timeseries.csv", result.time, result.columns)
     if worker is not None:
         worker.start_drawing(folder / "plot.png", result)
+    if not result.streamed:
+        write_timeseries(folder / "timeseries.csv", result.time, result.columns)
+    elif getattr(result, "pending_csv", None) is not None:
+        result.pending_csv()
     if getattr(result, "can_log", None):
         shutil.copyfile(result.can_log, folder / Path(result.can_log).name)
     if getattr(result, "pending_estimate", None) is not None:

@@ -12,6 +12,9 @@ spans, ``cosim.master``), after the rows appended before it.
   min/max envelope of :data:`PLOT_BINS` bins, or every row when the run has at most :data:`FULL_ROWS` of them.
   Its memory is then ``8 (len(keep) + 1)`` bytes per point instead of a Python list of floats per row
   (``benchmarks/long_run_memory.py`` measures both). With ``path=None`` it writes nothing (an error-check pass).
+  With ``hold_short=True`` a run it keeps whole anyway (at most :data:`FULL_ROWS` rows) is not streamed: its CSV is
+  written at once by :meth:`StreamingRecorder.write_held`, after the run (``hcm run`` writes it while its plot is
+  drawn, instead of formatting rows while it simulates).
 
 The CSV it writes is byte for byte what :func:`cosim.output.write_timeseries` writes from memory (one row format,
 :func:`format_rows`).
@@ -114,13 +117,17 @@ class StreamingRecorder:
     ``path``: the CSV to write (None: write nothing). :attr:`header` maps record names to CSV column names (set by
     whoever knows the units, before the run; by default the record names); columns are written in record order.
     ``label`` names the output in messages (``--out DIR``). ``on_columns(names)``: told the run's column names once
-    they are known, before the first row (``hcm run``'s plot worker lays out its figure then).
+    they are known, before the first row (``hcm run``'s plot worker lays out its figure then). ``hold_short``: a run
+    of at most :data:`FULL_ROWS` rows (kept whole for the plot) is written by :meth:`write_held` once it is over
+    (:attr:`held` is then true from ``open`` on), not streamed.
     """
 
-    def __init__(self, path=None, keep=(), label=None, on_columns=None):
+    def __init__(self, path=None, keep=(), label=None, on_columns=None, hold_short=False):
         self.path, self.keep_names = (None if path is None else Path(path)), tuple(keep)
         self.label = label or str(path)
         self.on_columns = on_columns
+        self.hold_short = hold_short
+        self.held = False
         self.header = None
         self.plot = None            # (time array, {name: array}) after close: what a plot of the run needs
         self.expected = None
@@ -153,13 +160,30 @@ class StreamingRecorder:
         self._pending = None                         # rows of an unfinished envelope bin
         self.rows_seen = self.bytes_written = 0
         self._file = None
+        self._columns_row = ["time_s", *(header[self.names[i]] for i in self.written)]
+        self.held = self.hold_short and self.full and self.path is not None
         if self.path is not None:
             self._check_space()
-            self._file = open(self.path, "w", newline="", encoding="utf-8")
-            self._csv = csv.writer(self._file)
-            self._csv.writerow(["time_s", *(header[self.names[i]] for i in self.written)])
+            if not self.held:
+                self._file = self._open_csv()
         self.times, self.rows = [], _Rows(self._drain)
         return self.times, self.rows
+
+    def _open_csv(self):
+        f = open(self.path, "w", newline="", encoding="utf-8")
+        csv.writer(f).writerow(self._columns_row)
+        return f
+
+    def write_held(self):
+        """Write the CSV of a run held back (:attr:`held`), after :meth:`close`: the same bytes as streaming it."""
+        if not self.held:
+            return
+        time, kept = self.plot
+        with self._open_csv() as f:
+            f.write(format_rows(time, np.column_stack([kept[self.names[i]] for i in self.written])
+                                if self.written else np.empty((len(time), 0))))
+            self.bytes_written = f.tell()
+        self.held = False
 
     def _check_space(self):
         """Refuse up front a time series that the disk cannot hold (with :data:`SPACE_MARGIN` to spare)."""

@@ -33,9 +33,11 @@ class RunResult:
     can_log: str = None       # the CAN log written during the run (a temporary file until write_results)
     _log_dir: object = None   # keeps that temporary directory alive
     plot: tuple = None        # (time, columns) for the plot when ``columns`` holds only what the summary needs
-    streamed: bool = False    # timeseries.csv was written as the run went (cosim.recorder.StreamingRecorder)
+    streamed: bool = False    # timeseries.csv is the recorder's to write (cosim.recorder.StreamingRecorder): as the
+    #                           run went, or, for a short run it held back, by write_held (``pending_csv``)
     pending_estimate: object = None   # the error estimate still to make (run_scene(..., estimate_later=True))
     estimate_waited_s: float = 0.0    # how long complete_estimate took
+    pending_csv: object = None        # writes the time series a recorder held back (StreamingRecorder.write_held)
 
     def complete_estimate(self):
         """Make the error estimate run_scene left to do and put it in the summary (``numerics.error_estimate``;
@@ -113,7 +115,8 @@ def run_scene(scene, progress=None, recorder=None, estimate_later=False):
         est_s = time.perf_counter() - wall0
     summary["run"].update(simulate_s=wall, error_estimate_s=est_s)
     streamed = recorder is not None and recorder.path is not None
-    return RunResult(t, columns, summary, scene, can_log, log_dir, plot, streamed, pending)
+    pending_csv = recorder.write_held if streamed and getattr(recorder, "held", False) else None
+    return RunResult(t, columns, summary, scene, can_log, log_dir, plot, streamed, pending, pending_csv=pending_csv)
 
 
 def can_cycles(scene, t, columns):

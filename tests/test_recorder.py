@@ -64,6 +64,58 @@ def test_streamed_csv_is_byte_for_byte_the_in_memory_one(tmp_path, request, chun
     assert set(streamed.signals) == ({"src.a"} if chunks else {"src.a", "src.b"})   # a long run keeps only `keep`
 
 
+@pytest.mark.parametrize("chunks", [False, True])
+def test_a_short_run_held_back_is_written_after_it_the_same_and_a_long_one_streams(tmp_path, request, chunks):
+    # hold_short (hcm run): a run kept whole anyway is not formatted while it simulates; its CSV is written by
+    # write_held once it is over, the bytes streaming would have written. A long run streams as before.
+    if chunks:
+        request.getfixturevalue("small_chunks")
+    csv_from_memory(tmp_path / "memory.csv", run(None))
+    recorder = rec.StreamingRecorder(tmp_path / "held.csv", keep=("src.a",), hold_short=True)
+    run(recorder)
+    assert recorder.held is not chunks and (tmp_path / "held.csv").exists() is chunks
+    recorder.write_held()
+    assert not recorder.held
+    assert (tmp_path / "held.csv").read_bytes() == (tmp_path / "memory.csv").read_bytes()
+
+
+@pytest.mark.parametrize("chunks", [False, True])
+def test_a_table_of_rows_records_as_the_rows_would(tmp_path, request, chunks):
+    # The master hands a span's rows as one table (add_table), after rows appended one by one: every recorder keeps
+    # and writes what the rows alone would have given, in order.
+    if chunks:
+        request.getfixturevalue("small_chunks")
+    names = ("src.a", "src.b")
+    t = np.arange(40) * 1e-3
+    rows = np.column_stack([np.sin(t * 7.0), t]).tolist()
+
+    def record(recorder, tables):
+        times, kept = recorder.open(names, len(t))
+        for lo, hi, as_table in tables:
+            if as_table:
+                recorder.add_table(t[lo:hi], np.array(rows[lo:hi]))
+            else:
+                for k in range(lo, hi):
+                    times.append(float(t[k]))
+                    kept.append(rows[k])
+        return recorder.close()
+
+    pieces = [(0, 3, False), (3, 23, True), (23, 25, False), (25, 40, True)]
+    by_rows = record(rec.MemoryRecorder(), [(0, 40, False)])
+    mixed = record(rec.MemoryRecorder(), pieces)
+    np.testing.assert_array_equal(mixed[0], by_rows[0])
+    for name in names:
+        np.testing.assert_array_equal(mixed[1][name], by_rows[1][name])
+    csv_from_memory(tmp_path / "memory.csv", type("R", (), {"time": by_rows[0], "signals": by_rows[1]}))
+    for hold in (False, True):
+        streaming = rec.StreamingRecorder(tmp_path / f"s{hold}.csv", keep=("src.a",), hold_short=hold)
+        time, kept = record(streaming, pieces)
+        streaming.write_held()
+        assert (tmp_path / f"s{hold}.csv").read_bytes() == (tmp_path / "memory.csv").read_bytes()
+        np.testing.assert_array_equal(time, by_rows[0])
+        np.testing.assert_array_equal(kept["src.a"], by_rows[1]["src.a"])
+
+
 def test_a_long_run_never_holds_more_than_a_chunk(tmp_path, small_chunks, monkeypatch):
     held = []
     drain = rec.StreamingRecorder._drain

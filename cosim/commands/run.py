@@ -43,7 +43,7 @@ def main(args):
         with target.writing() as folder:
             announce = None if plotter is None else lambda names: plotter.prepare(names, (0.0, scene.duration))
             recorder = StreamingRecorder(folder / "timeseries.csv", keep=KEEP, label=f"--out {args.out}",
-                                         on_columns=announce)
+                                         on_columns=announce, hold_short=True)   # written while the plot draws
             simulate_from = time.perf_counter()
             result = run_scene(scene, progress=False if args.no_progress else None, recorder=recorder,
                                estimate_later=True)
