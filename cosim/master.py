@@ -509,8 +509,8 @@ class Master:
         return row
 
     def _check_row(self, row, t):
-        """Raise NumericalError naming the first recorded output in ``row`` that is not finite (``row`` may also be
-        several rows end to end: then the span's end is named, t)."""
+        """Raise NumericalError naming the first recorded output in ``row`` (the point at time t) that is not
+        finite."""
         try:
             total = sum(row)                           # finite if every value is (an overflow is looked at below)
         except TypeError:                              # a text output (a firmware state's name): the numbers only
@@ -519,12 +519,9 @@ class Master:
             except TypeError:                          # something else that is not a number
                 total = sum(v for v in row if isinstance(v, (int, float)))
         if not math.isfinite(total):
-            names = self.settings.record
-            for k, value in enumerate(row):
+            for name, value in zip(self.settings.record, row):
                 if isinstance(value, float) and not math.isfinite(value):
-                    when = "at" if len(row) == len(names) else "by"
-                    raise NumericalError(f"{names[k % len(names)]} = {value} {when} t = {t!r} s: the simulation "
-                                         f"blew up")
+                    raise NumericalError(f"{name} = {value} at t = {t!r} s: the simulation blew up")
 
     def _numbers(self, row):
         """The values of a row that also holds text, but for the slots that held text in the first such row of its
@@ -608,25 +605,21 @@ class Master:
             self.n = nb
             if self._keep:
                 held = [p[0].get_output(p[1]) for kind, p in record if kind != 0]        # the sources'
-                if not all(isinstance(v, (int, float)) for v in held):   # a text among them: rows of objects
-                    table = np.empty((len(ends), len(record)), dtype=object)
-                    table[:, self._batch_columns[0]] = outputs
-                    table[:, self._batch_columns[1]] = held
-                    for row in table.tolist():
-                        self._check_row(row, self.time)
-                    self._steps.extend(steps.tolist())
-                    self._times.extend(self.times_at(ends).tolist())
-                    self._rows.extend(table.tolist())
-                    continue
-                table = np.empty((len(ends), len(record)))
+                numeric = all(isinstance(v, (int, float)) for v in held)        # else a text among them
+                table = np.empty((len(ends), len(record)), dtype=float if numeric else object)
                 table[:, self._batch_columns[0]] = outputs
                 table[:, self._batch_columns[1]] = held
-                self._check_table(table, self.time)
+                times = self.times_at(ends)
                 self._steps.extend(steps.tolist())
-                if add_table is not None:
-                    add_table(self.times_at(ends), table)
+                if numeric:
+                    self._check_table(table, times)
                 else:
-                    self._times.extend(self.times_at(ends).tolist())
+                    for row, te in zip(table.tolist(), times.tolist()):
+                        self._check_row(row, te)
+                if numeric and add_table is not None:
+                    add_table(times, table)
+                else:
+                    self._times.extend(times.tolist())
                     self._rows.extend(table.tolist())
         return False
 
@@ -639,13 +632,14 @@ class Master:
             return (a + ns.astype(np.float64) * b) / c
         return np.array([self.time_at(int(n)) for n in ns])
 
-    def _check_table(self, table, t):
-        """Raise NumericalError naming the first recorded output in ``table`` (rows of a span) that is not finite."""
+    def _check_table(self, table, times):
+        """Raise NumericalError naming the first recorded output in ``table`` (a span's rows, at ``times``) that is
+        not finite, and its time, as :meth:`_check_row` does for a row."""
         bad = np.flatnonzero(~np.isfinite(table.ravel()))
         if bad.size:
-            k = int(bad[0]) % table.shape[1]
-            value = float(table.ravel()[bad[0]])
-            raise NumericalError(f"{self.settings.record[k]} = {value} by t = {t!r} s: the simulation blew up")
+            row, k = divmod(int(bad[0]), table.shape[1])
+            raise NumericalError(f"{self.settings.record[k]} = {float(table[row, k])} at t = {float(times[row])!r} s: "
+                                 f"the simulation blew up")
 
     # --- adaptive step: step doubling with rollback --------------------------------------------------------------
     def save(self):

@@ -482,3 +482,84 @@ def test_a_recorded_output_that_is_not_finite_stops_the_run_naming_it_and_its_ti
     late = Master(diagram(), MasterSettings(step=0.01, stop_time=0.1, record=["a.state", "a.maybe"]))
     with pytest.raises(NumericalError, match=rf"^a\.maybe = {bad} at t = 0\.03 s: the simulation blew up$"):
         late.run()
+
+
+class Integrator:
+    """y' = u, stepped one point at a time or over many in one call (``do_steps``, as the master's spans); y turns
+    to ``bad`` from t_bad on."""
+
+    INPUTS = ("u",)
+    OUTPUTS = ("y",)
+
+    def __init__(self, t_bad=None, bad=None):
+        self.u = self.y = self.t = 0.0
+        self.t_bad, self.bad = t_bad, bad
+
+    def set_input(self, name, value):
+        self.u = value
+
+    def do_step(self, t, h):
+        self.y += self.u * h
+        self.t = t + h
+
+    def output(self, name):
+        return self.bad if self.t_bad is not None and self.t >= self.t_bad - 1e-12 else self.y
+
+    def do_steps(self, t_starts, hs, names):
+        rows = []
+        for t, h in zip(t_starts, hs):
+            self.do_step(t, h)
+            rows.append([self.output(n) for n in names])
+        return np.array(rows, dtype=float)
+
+
+class Schedule:
+    """A piecewise-constant source: u = 1 then 3 from 0.05 s, and the phase's name (a text output)."""
+
+    INPUTS = ()
+    OUTPUTS = ("u", "phase")
+    BREAKPOINTS = (0.05,)
+    PIECEWISE_CONSTANT = True
+
+    def __init__(self):
+        self.t = 0.0
+
+    def set_input(self, name, value):
+        raise KeyError(name)
+
+    def do_step(self, t, h):
+        self.t = t
+
+    def output(self, name):
+        late = self.t >= 0.05 - 1e-12
+        return ("late" if late else "early") if name == "phase" else (3.0 if late else 1.0)
+
+
+@pytest.mark.parametrize("record", [["plant.y", "src.u"], ["plant.y", "src.phase", "src.u"]])
+def test_spans_record_what_stepping_point_by_point_records_and_screen_every_row(record, monkeypatch):
+    # The master's spans (one do_steps call between breakpoints, the rows handed over as a table, or as rows where a
+    # recorded source holds text) against the same diagram stepped point by point: the same record; and a value
+    # that is not finite inside a span stops the run naming it and the point it is recorded at, as point by point.
+    from cosim.errors import NumericalError
+
+    def run(plant, stop=0.1):
+        d = Diagram()
+        d.add(PythonBlock("src", Schedule()))
+        d.add(PythonBlock("plant", plant))
+        d.connect("src.u", "plant.u")
+        return Master(d, MasterSettings(step=0.01, stop_time=stop, record=record)).run()
+
+    spans = run(Integrator())
+    with monkeypatch.context() as m:
+        m.setattr(Master, "_batch_plan", lambda self, sources: None)
+        points = run(Integrator())
+    assert spans.time.tolist() == points.time.tolist() and len(spans.time) == 11
+    for name in record:
+        assert spans[name].tolist() == points[name].tolist(), name
+    assert spans["plant.y"][-1] == pytest.approx(0.05 * 1.0 + 0.05 * 3.0)
+    for spanned in (True, False):
+        with monkeypatch.context() as m:
+            if not spanned:
+                m.setattr(Master, "_batch_plan", lambda self, sources: None)
+            with pytest.raises(NumericalError, match=r"^plant\.y = nan at t = 0\.03 s: the simulation blew up$"):
+                run(Integrator(t_bad=0.03, bad=float("nan")))
