@@ -599,7 +599,8 @@ class Master:
                     block.set_inputs(names, values)
                     self._held[block.name] = values
             steps = (ends - starts) * self.tick_s
-            outputs = block.do_steps(self.times_at(starts), steps, ports)
+            times = self.times_at(ends)                    # the span's points; each step starts where the last ended
+            outputs = block.do_steps(np.concatenate(([t], times[:-1])), steps, ports)
             for obs in observers:
                 obs.do_step(t, span)
             self.n = nb
@@ -609,7 +610,6 @@ class Master:
                 table = np.empty((len(ends), len(record)), dtype=float if numeric else object)
                 table[:, self._batch_columns[0]] = outputs
                 table[:, self._batch_columns[1]] = held
-                times = self.times_at(ends)
                 self._steps.extend(steps.tolist())
                 if numeric:
                     self._check_table(table, times)

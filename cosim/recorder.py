@@ -81,9 +81,9 @@ class MemoryRecorder:
     def close(self):
         self._take_rows()
         if len(self._parts) != 1:           # joined once: closed again (read again), the same arrays
-            time = np.concatenate([t for t, _ in self._parts]) if self._parts else np.asarray([])
-            self._parts = [(time, {n: np.concatenate([c[n] for _, c in self._parts]) if self._parts
-                                   else np.asarray([]) for n in self.names})]
+            parts = self._parts or [(np.asarray([]), {n: np.asarray([]) for n in self.names})]
+            self._parts = [(np.concatenate([t for t, _ in parts]),
+                            {n: np.concatenate([c[n] for _, c in parts]) for n in self.names})]
         return self._parts[0]
 
     def abort(self):

@@ -153,7 +153,6 @@ def _symbols(obj, entries, sections, resolve, commons, wanted=None):
     """(the address of every symbol table entry, {name: address} of the global symbols the object defines, those
     in ``wanted`` only unless it is None). ``commons``: the addresses given to the common symbols, by entry."""
     addresses, defined = [], {}
-    wanted = None if wanted is None else {name.encode() for name in wanted}
     for k, (name_at, info, shndx, value, _) in enumerate(entries):
         kind = info & 0xF
         if kind == STT_TLS:
@@ -173,9 +172,9 @@ def _symbols(obj, entries, sections, resolve, commons, wanted=None):
             base = sections[shndx].address
             address = None if base is None else base + value      # None: in a section not loaded (.eh_frame)
         if address is not None and shndx != SHN_UNDEF and info >> 4 != 0 and kind != STT_SECTION and name_at:
-            name = obj[name_at:obj.index(b"\0", name_at)]
+            name = _string(obj, name_at)
             if wanted is None or name in wanted:
-                defined[name.decode()] = address
+                defined[name] = address
         addresses.append(address)
     return addresses, defined
 

@@ -8,11 +8,12 @@ How. A kernel's first call with a new signature (the types of its arguments, as 
 C-callable wrapper with ``numba.cfunc``: it rebuilds each array from a pointer and its shape, calls the kernel's
 njit dispatcher (which numba compiles and inlines as always) and writes the results to a buffer. The wrapper's
 machine code, one object file holding the kernel and everything it calls, is saved in ``native_dir()`` as a record
-(``<kernel>-<key>.kernel``: a line of JSON with its signature, results and entry symbol, then the object's bytes). Every later call in this process, and every call in a later
-process, loads that object (:func:`loader`: ``plant_models.elf`` on x86-64 Linux, which needs no LLVM, else
-llvmlite's MCJIT; ``numba._helperlib`` and the NRT supply the few C helpers the code refers to) and calls it through
-ctypes, which releases the GIL like ``nogil=True``. numba itself is imported only to compile, and for an argument
-the wrapper does not take (``Fallback``): then the kernel's njit dispatcher runs.
+(``<kernel>-<key>.kernel``: a line of JSON with its signature, results and entry symbol, then the object's bytes).
+Every later call in this process, and every call in a later process, loads that object (:func:`loader`:
+``plant_models.elf`` on x86-64 Linux, which needs no LLVM, else llvmlite's MCJIT; ``numba._helperlib`` and the NRT
+supply the few C helpers the code refers to) and calls it through ctypes, which releases the GIL like
+``nogil=True``. numba itself is imported only to compile, and for an argument the wrapper does not take
+(``Fallback``): then the kernel's njit dispatcher runs.
 
 The key. An object file is reused only by the same kernel sources (``jit.kernel_sources_digest``), the same numba and
 llvmlite versions and the same CPU (triple, name and features): what numba's own cache checks. LLVM's description of
@@ -285,13 +286,20 @@ def read_kernel_record(path):
     obj = data[end + 1:]
     if len(obj) != record.get("size", 0):
         return None                               # cut short (or grown) since it was written whole
-    record["object"] = obj if record["returns"] is not None else None
-    return record
+    return _with_object(record, obj)
+
+
+def _with_object(header, obj):
+    """The record as it is read: the header and ``object`` (None when the results are not scalars)."""
+    return dict(header, object=obj if header["returns"] is not None else None)
 
 
 def _write_kernel_record(path, record, obj):
+    """Write ``record`` (its header) and ``obj`` to ``path``; returns the record as :func:`read_kernel_record`
+    reads it."""
     header = dict(record, size=len(obj))
     _write_atomically(path, _KERNEL_MAGIC + json.dumps(header).encode() + b"\n" + obj)
+    return _with_object(header, obj)
 
 
 def _stem(name, codes, machine):
@@ -489,8 +497,7 @@ def _compile(kernel, codes, path):
     else:
         obj = b""
     os.makedirs(os.path.dirname(path), exist_ok=True)
-    _write_kernel_record(path, record, obj)
-    return dict(record, size=len(obj), object=obj if returns is not None else None)
+    return _write_kernel_record(path, record, obj)
 
 
 # --- the run-time the loaded code calls: numba's C helpers, without numba --------------------------------------
