@@ -125,9 +125,9 @@ def chamber_rates(p, m, s_r, s_r_dot, y_in, y_ex, p_sup, env, ch, out):
         return False
     Vp = ch[C_CW] + units * A * ds_dp
     Vs = units * A * ds_ds
-    mR = m * R_AIR
-    T = p * V / mR
-    dT0, dT1, dT2 = (V + p * Vp) / mR, -T / m, p * Vs / mR
+    inv_mR = 1.0 / (m * R_AIR)            # reciprocals of denominators used more than once: one division each
+    T = p * V * inv_mR
+    dT0, dT1, dT2 = (V + p * Vp) * inv_mR, -T / m, p * Vs * inv_mR
 
     q_i, H_i, Hp_i, Hm_i, Hs_i, qp_i, qm_i, qs_i = _flow_in(ch[C_IN_C], ch[C_IN_B], ch[C_IN_RL], y_in, p_sup,
                                                            env[E_T_SUP], p, T, dT0, dT1, dT2)
@@ -147,14 +147,14 @@ def chamber_rates(p, m, s_r, s_r_dot, y_in, y_ex, p_sup, env, ch, out):
     out[R_D_QOUT + 3] = 0.0
 
     num = n * (R_AIR * H - p * Vs * s_r_dot)
-    den = V + n * p * Vp
-    pdot = num / den
+    inv_den = 1.0 / (V + n * p * Vp)
+    pdot = num * inv_den
     out[R_PDOT] = pdot
     dd0, dd2 = Vp + n * Vp, Vs
-    out[R_D_PDOT] = (n * (R_AIR * (Hp_i + Hp_e + Hp_l) - Vs * s_r_dot) - pdot * dd0) / den
-    out[R_D_PDOT + 1] = n * R_AIR * (Hm_i + Hm_e + Hm_l) / den
-    out[R_D_PDOT + 2] = (n * R_AIR * (Hs_i + Hs_e + Hs_l) - pdot * dd2) / den
-    out[R_D_PDOT + 3] = -n * p * Vs / den
+    out[R_D_PDOT] = (n * (R_AIR * (Hp_i + Hp_e + Hp_l) - Vs * s_r_dot) - pdot * dd0) * inv_den
+    out[R_D_PDOT + 1] = n * R_AIR * (Hm_i + Hm_e + Hm_l) * inv_den
+    out[R_D_PDOT + 2] = (n * R_AIR * (Hs_i + Hs_e + Hs_l) - pdot * dd2) * inv_den
+    out[R_D_PDOT + 3] = -n * p * Vs * inv_den
     out[R_T], out[R_V] = T, V
     return True
 

@@ -87,7 +87,8 @@ def tableau(name):
 # ---- linear algebra (small dense systems; no LAPACK needed in the kernel) -------------------------------------
 @kernel
 def lu_factor(M, piv):
-    """LU with partial pivoting in place; False if singular."""
+    """LU with partial pivoting in place, U's diagonal kept as its reciprocals (lu_solve multiplies by them: a
+    division's latency is several multiplications', and each Newton iteration solves once); False if singular."""
     n = M.shape[0]
     for k in range(n):
         p = k
@@ -102,6 +103,7 @@ def lu_factor(M, piv):
             for j in range(n):
                 M[k, j], M[p, j] = M[p, j], M[k, j]
         inv = 1.0 / M[k, k]
+        M[k, k] = inv
         for i in range(k + 1, n):
             M[i, k] *= inv
             f = M[i, k]
@@ -128,7 +130,7 @@ def lu_solve(M, piv, b):
         s = b[i]
         for j in range(i + 1, n):
             s -= M[i, j] * b[j]
-        b[i] = s / M[i, i]
+        b[i] = s * M[i, i]
 
 
 # ---- inputs on a segment ----------------------------------------------------------------------------------------

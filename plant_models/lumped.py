@@ -119,17 +119,18 @@ def accelerations(q1, q2, v1, v2, F, prm, J):
     f1, f2 = prm[F_PHI1], prm[F_PHI2]
     Q1 = -(P1 - N) * b1 * q1 - c1 * v1 - d1 * v1 * abs(v1) + F * f1 + fc * cos_t
     Q2 = -(P2 - N) * b2 * q2 - c2 * v2 - d2 * v2 * abs(v2) + F * f2
-    J[0, 0] = (-(P1 - N) * b1 + b1 * q1 * dN1 + dfc_q * cos_t) / M1
-    J[0, 1] = b1 * q1 * dN2 / M1
-    J[0, 2] = (-c1 - 2.0 * d1 * abs(v1) + b1 * q1 * dNv1 + dfc_v * cos_t) / M1
-    J[0, 3] = b1 * q1 * dNv2 / M1
-    J[0, 4] = f1 / M1
-    J[1, 0] = b2 * q2 * dN1 / M2
-    J[1, 1] = (-(P2 - N) * b2 + b2 * q2 * dN2) / M2
-    J[1, 2] = b2 * q2 * dNv1 / M2
-    J[1, 3] = (-c2 - 2.0 * d2 * abs(v2) + b2 * q2 * dNv2) / M2
-    J[1, 4] = f2 / M2
-    return Q1 / M1, Q2 / M2
+    i1, i2 = 1.0 / M1, 1.0 / M2
+    J[0, 0] = (-(P1 - N) * b1 + b1 * q1 * dN1 + dfc_q * cos_t) * i1
+    J[0, 1] = b1 * q1 * dN2 * i1
+    J[0, 2] = (-c1 - 2.0 * d1 * abs(v1) + b1 * q1 * dNv1 + dfc_v * cos_t) * i1
+    J[0, 3] = b1 * q1 * dNv2 * i1
+    J[0, 4] = f1 * i1
+    J[1, 0] = b2 * q2 * dN1 * i2
+    J[1, 1] = (-(P2 - N) * b2 + b2 * q2 * dN2) * i2
+    J[1, 2] = b2 * q2 * dNv1 * i2
+    J[1, 3] = (-c2 - 2.0 * d2 * abs(v2) + b2 * q2 * dNv2) * i2
+    J[1, 4] = f2 * i2
+    return Q1 * i1, Q2 * i2
 
 
 # ---- the whole plant -------------------------------------------------------------------------------------------
