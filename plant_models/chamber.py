@@ -100,7 +100,7 @@ def _flow_in(C, b, r_lam, y, p_ext, T_ext, p, T, dT0, dT1, dT2):
     return q, q * T, T * d0 + q * dT0, T * d1 + q * dT1, T * d2 + q * dT2, d0, d1, d2
 
 
-@kernel
+@kernel(inline=True)
 def chamber_rates(p, m, s_r, s_r_dot, y_in, y_ex, p_sup, env, ch, out):
     """Rates of one chamber into ``out`` (RATES entries, layout R_*); returns False outside the model's domain.
 

@@ -100,7 +100,7 @@ def contact(q1, v1, prm):
     return f, -prm[F_PAD_K] * prm[F_COS], -prm[F_PAD_C] * prm[F_COS]
 
 
-@kernel
+@kernel(inline=True)
 def accelerations(q1, q2, v1, v2, F, prm, J):
     """Modal accelerations for the push F on the middle (N, along +w); J (2 x 5) gets d a_i / d (q1, q2, v1, v2, F).
 
@@ -134,7 +134,7 @@ def accelerations(q1, q2, v1, v2, F, prm, J):
 
 
 # ---- the whole plant -------------------------------------------------------------------------------------------
-@kernel
+@kernel(inline=True)
 def _chambers(x, u, prm, rc, rr):
     """Both chambers' rates into rc, rr; False outside the model's domain."""
     q1, v1 = x[Q1], x[V1]
