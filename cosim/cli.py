@@ -12,7 +12,7 @@ import signal
 import sys
 
 from controller.outdir import OutputRefused
-from cosim import collector
+from cosim import blas, collector
 from cosim.errors import BenchError, NumericalError
 from plant_models.errors import ModelConfigError, PlantNumericalError
 
@@ -52,8 +52,9 @@ def build_parser(verb=None):
 
 def main(argv=None):
     """Run one verb; its exit status. Called without ``argv``, as the `hcm` program, it also sets the process's
-    garbage collector up for a command (cosim/collector.py)."""
+    BLAS to one thread (cosim/blas.py) and its garbage collector up for a command (cosim/collector.py)."""
     if argv is None:
+        blas.single_threaded()           # before anything imports numpy (cosim/blas.py)
         collector.program_starts()
         argv = sys.argv[1:]
     if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:

@@ -109,15 +109,15 @@ def test_importing_every_module_of_a_part_loads_only_what_it_may(part):
 
 def test_a_hardware_bench_session_loads_no_simulation():
     # `hcm bench` on a real interface (python-can's virtual one here): the CLI's own modules (cli; timing, the
-    # stdlib-only clock it imports first; collector, its stdlib-only garbage collector set-up) and the error classes,
-    # nothing of the rig, the simulated bus, the plant or the firmware
+    # stdlib-only clock it imports first; blas and collector, its stdlib-only BLAS and garbage collector set-up) and
+    # the error classes, nothing of the rig, the simulated bus, the plant or the firmware
     code = ("from cosim.cli import main\nimport uuid\n"
             "rc = main(['bench', '--interface', 'virtual', '--channel', str(uuid.uuid4()), '--no-log', 'status', "
             "'--timeout', '0.05'])\nassert rc == 5, rc")
     loaded = loaded_after_importing([], code)
     outside = [m for m in loaded if not m.startswith("controller.") and m != "controller"]
-    assert outside == ["cosim", "cosim.cli", "cosim.collector", "cosim.errors", "cosim.timing", "plant_models",
-                       "plant_models.errors"], outside
+    assert outside == ["cosim", "cosim.blas", "cosim.cli", "cosim.collector", "cosim.errors", "cosim.timing",
+                       "plant_models", "plant_models.errors"], outside
 
 
 def test_the_rig_is_built_by_the_interface_not_by_the_controller():
