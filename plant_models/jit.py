@@ -22,6 +22,7 @@ native objects live beside it, keyed the same way (``native_dir``).
 import functools
 import hashlib
 import importlib.util
+import json
 import os
 import re
 import threading
@@ -72,10 +73,7 @@ def cache_is_warm():
     if KERNEL != "compiled":
         return True
     if ROUTE == "native":
-        try:
-            return any(native.is_kernel_record(n) for n in os.listdir(native_dir()))
-        except OSError:
-            return False
+        return _has_records(native_dir())
     digest = kernel_sources_digest()
     try:
         for entry in ENTRY_KERNELS:
@@ -88,26 +86,89 @@ def cache_is_warm():
         return False
 
 
+def _has_records(folder):
+    """Whether the native route's ``folder`` holds a kernel record."""
+    try:
+        return any(native.is_kernel_record(n) for n in os.listdir(folder))
+    except OSError:
+        return False
+
+
 def kernel_sources_digest():
     """SHA-256 (hex, 20 digits) of every source file of this package that defines kernels, and of the native
     route's wrapper writer. Read again only when a file's size or modification time changed (a start-up asks
-    several times)."""
+    several times); the digest the native route last used for the same files is read from the cache instead of
+    hashing them (``_kept_digest``)."""
     names = sorted(n for n in os.listdir(_PACKAGE_DIR) if n.endswith(".py"))
     stats = [os.stat(os.path.join(_PACKAGE_DIR, n)) for n in names]
-    stamp = (_PACKAGE_DIR, tuple((n, st.st_size, st.st_mtime_ns) for n, st in zip(names, stats)))
-    if _DIGESTS.get(stamp) is None:
-        h = hashlib.sha256()
-        for name in names:
-            with open(os.path.join(_PACKAGE_DIR, name), "rb") as f:
-                text = f.read()
-            if b"@kernel" in text or name == "native.py":     # native.py writes the wrappers
-                h.update(name.encode() + b"\0" + text)
+    stamp = [[n, st.st_size, st.st_mtime_ns] for n, st in zip(names, stats)]
+    key = (_PACKAGE_DIR, json.dumps(stamp))
+    if key not in _DIGESTS:
+        kept = _kept_digest(stamp)
         _DIGESTS.clear()
-        _DIGESTS[stamp] = h.hexdigest()[:20]
-    return _DIGESTS[stamp]
+        _DIGESTS[key] = {"digest": kept or _hash_sources(names), "folder": _PACKAGE_DIR, "stamp": stamp,
+                         "kept": kept is not None}
+    return _DIGESTS[key]["digest"]
 
 
 _DIGESTS = {}
+
+
+KEEP_DIGESTS = 8
+"""Package folders whose sources' digest the cache keeps (the installed one, a checkout or two, the FMU's unzipped
+copies), the most recently hashed first: one small record, whatever number of folders comes and goes."""
+
+
+def _keep_digest():
+    """Keep the digest this process hashed for the next one, when the native route first uses the cache (asking
+    for the digest writes nothing)."""
+    for known in _DIGESTS.values():
+        if known["kept"]:
+            continue
+        entries = [e for e in _kept_digests() if e.get("folder") != known["folder"]]
+        entries.insert(0, {k: known[k] for k in ("folder", "stamp", "digest")})
+        try:
+            os.makedirs(cache_root(), exist_ok=True)
+            native.write_atomically(_digest_record(), json.dumps(entries[:KEEP_DIGESTS]).encode())
+            known["kept"] = True
+        except OSError:                      # a read-only cache: hash again next time
+            pass
+
+
+def _hash_sources(names):
+    h = hashlib.sha256()
+    for name in names:
+        with open(os.path.join(_PACKAGE_DIR, name), "rb") as f:
+            text = f.read()
+        if b"@kernel" in text or name == "native.py":     # native.py writes the wrappers
+            h.update(name.encode() + b"\0" + text)
+    return h.hexdigest()[:20]
+
+
+def _digest_record():
+    """Where the sources' digests are kept (KEEP_DIGESTS package folders)."""
+    return os.path.join(cache_root(), "source-digests.json")
+
+
+def _kept_digests():
+    try:
+        with open(_digest_record()) as f:
+            entries = json.load(f)
+        return [e for e in entries if isinstance(e, dict)] if isinstance(entries, list) else []
+    except (OSError, ValueError):
+        return []
+
+
+def _kept_digest(stamp):
+    """The digest kept for this package folder if it was computed from sources with exactly ``stamp`` (each file's
+    name, size and modification time in ns), else None. Hashing the 0.3 MB of sources took 1.4 ms of every
+    process's first plant. A file edited since has another stamp; one rewritten with other bytes of the same size
+    and the same nanosecond time stamp is not noticed, as Python's own bytecode cache does not notice it (it
+    compares the size and the second), and then the process runs stale bytecode anyway."""
+    for e in _kept_digests():
+        if e.get("folder") == _PACKAGE_DIR and e.get("stamp") == stamp and isinstance(e.get("digest"), str):
+            return e["digest"]
+    return None
 
 
 def _install_locator():
@@ -232,13 +293,15 @@ def _library():
     lib = _LIBRARIES.get(root)
     if lib is None:
         digest = kernel_sources_digest()
-        if not cache_is_warm():
+        _keep_digest()
+        folder = native.native_dir(root, digest)
+        if not _has_records(folder):
             prune_versions(root, digest)
         try:
-            os.utime(native_dir())
+            os.utime(folder)
         except OSError:                  # not made yet: its first compile makes it
             pass
-        lib = _LIBRARIES.setdefault(root, native.Library(native_dir()))
+        lib = _LIBRARIES.setdefault(root, native.Library(folder))
     return lib
 
 

@@ -216,7 +216,7 @@ def _machine_of_host(folder):
         record = _machine()
         try:
             os.makedirs(folder, exist_ok=True)
-            _write_atomically(path, json.dumps(record).encode())
+            write_atomically(path, json.dumps(record).encode())
         except OSError:                      # a read-only cache: ask again next time
             pass
     return record
@@ -298,7 +298,7 @@ def _write_kernel_record(path, record, obj):
     """Write ``record`` (its header) and ``obj`` to ``path``; returns the record as :func:`read_kernel_record`
     reads it."""
     header = dict(record, size=len(obj))
-    _write_atomically(path, _KERNEL_MAGIC + json.dumps(header).encode() + b"\n" + obj)
+    write_atomically(path, _KERNEL_MAGIC + json.dumps(header).encode() + b"\n" + obj)
     return _with_object(header, obj)
 
 
@@ -387,7 +387,7 @@ class Library:
 
 def _read_record(path, key):
     """The JSON record at ``path`` (a host's machine), or None if it is missing, does not parse or lacks ``key``.
-    Records are replaced whole (:func:`_write_atomically`): a reader never pairs one compile's symbol with another's
+    Records are replaced whole (:func:`write_atomically`): a reader never pairs one compile's symbol with another's
     object."""
     try:
         with open(path) as f:
@@ -397,7 +397,8 @@ def _read_record(path, key):
     return record if isinstance(record, dict) and key in record else None
 
 
-def _write_atomically(path, data):
+def write_atomically(path, data):
+    """Replace ``path`` with the bytes ``data`` whole: a reader sees the old file or the new one, never a part."""
     tmp = f"{path}.{os.getpid()}.{threading.get_ident()}.tmp"
     with open(tmp, "wb") as f:
         f.write(data)

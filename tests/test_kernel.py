@@ -60,6 +60,7 @@ def test_the_cache_key_covers_every_kernel_source_and_nothing_else(tmp_path, mon
     for f in Path(jit.__file__).parent.glob("*.py"):
         (copy / f.name).write_bytes(f.read_bytes())
     monkeypatch.setattr(jit, "_PACKAGE_DIR", str(copy))
+    monkeypatch.setenv("HCM_CACHE_DIR", str(tmp_path / "cache"))    # where the digest is kept for the next process
     base = jit.kernel_sources_digest()
     callee = copy / "valve.py"                      # valve's kernels are inlined into the stepper's
     text = callee.read_text()
@@ -71,6 +72,31 @@ def test_the_cache_key_covers_every_kernel_source_and_nothing_else(tmp_path, mon
     assert "@kernel" not in plain.read_text()
     plain.write_text(plain.read_text() + "\n# an edit\n")
     assert jit.kernel_sources_digest() == base
+    # kept by the native route's first use (asking for the digest writes nothing), a process that comes later
+    # (nothing in memory) reads it for these sources, and hashes them again once a file's time stamp differs
+    assert not (tmp_path / "cache").exists()
+    jit._keep_digest()
+    hashed = []
+    real = jit._hash_sources
+    monkeypatch.setattr(jit, "_hash_sources", lambda names: hashed.append(1) or real(names))
+    monkeypatch.setattr(jit, "_DIGESTS", {})
+    assert jit.kernel_sources_digest() == base and hashed == []
+    monkeypatch.setattr(jit, "_DIGESTS", {})
+    stat = callee.stat()
+    os.utime(callee, ns=(stat.st_atime_ns, stat.st_mtime_ns + 1))         # the same bytes, a new time stamp
+    assert jit.kernel_sources_digest() == base and hashed == [1]
+
+
+def test_the_kept_digests_stay_few_whatever_number_of_folders_comes(tmp_path, monkeypatch):
+    # the FMU's sources are unzipped to a new folder at every instantiation: the record keeps the most recent
+    # KEEP_DIGESTS folders, not one more per run
+    monkeypatch.setenv("HCM_CACHE_DIR", str(tmp_path))
+    for k in range(jit.KEEP_DIGESTS + 5):
+        monkeypatch.setattr(jit, "_DIGESTS", {("f", "s"): {"digest": f"{k:020x}", "folder": f"/tmp/unzip{k}",
+                                                          "stamp": [["a.py", k, k]], "kept": False}})
+        jit._keep_digest()
+    kept = json.loads((tmp_path / "source-digests.json").read_text())
+    assert [e["folder"] for e in kept] == [f"/tmp/unzip{k}" for k in range(jit.KEEP_DIGESTS + 4, 4, -1)]
 
 
 @pytest.mark.skipif(jit.KERNEL != "compiled", reason="numba is not installed")
