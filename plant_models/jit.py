@@ -102,16 +102,16 @@ def kernel_sources_digest():
     names = sorted(n for n in os.listdir(_PACKAGE_DIR) if n.endswith(".py"))
     stats = [os.stat(os.path.join(_PACKAGE_DIR, n)) for n in names]
     stamp = [[n, st.st_size, st.st_mtime_ns] for n, st in zip(names, stats)]
-    key = (_PACKAGE_DIR, json.dumps(stamp))
-    if key not in _DIGESTS:
+    if _SOURCES.get("folder") != _PACKAGE_DIR or _SOURCES.get("stamp") != stamp:
         kept = _kept_digest(stamp)
-        _DIGESTS.clear()
-        _DIGESTS[key] = {"digest": kept or _hash_sources(names), "folder": _PACKAGE_DIR, "stamp": stamp,
-                         "kept": kept is not None}
-    return _DIGESTS[key]["digest"]
+        _SOURCES.clear()
+        _SOURCES.update(folder=_PACKAGE_DIR, stamp=stamp, digest=kept or _hash_sources(names), kept=kept is not None)
+    return _SOURCES["digest"]
 
 
-_DIGESTS = {}
+_SOURCES = {}
+"""This process's digest of the package's sources: their ``folder``, ``stamp`` (each file's name, size and time stamp
+in ns), ``digest``, and whether the cache holds it (``kept``)."""
 
 
 KEEP_DIGESTS = 8
@@ -122,17 +122,16 @@ copies), the most recently hashed first: one small record, whatever number of fo
 def _keep_digest():
     """Keep the digest this process hashed for the next one, when the native route first uses the cache (asking
     for the digest writes nothing)."""
-    for known in _DIGESTS.values():
-        if known["kept"]:
-            continue
-        entries = [e for e in _kept_digests() if e.get("folder") != known["folder"]]
-        entries.insert(0, {k: known[k] for k in ("folder", "stamp", "digest")})
-        try:
-            os.makedirs(cache_root(), exist_ok=True)
-            native.write_atomically(_digest_record(), json.dumps(entries[:KEEP_DIGESTS]).encode())
-            known["kept"] = True
-        except OSError:                      # a read-only cache: hash again next time
-            pass
+    if not _SOURCES or _SOURCES["kept"]:
+        return
+    entries = [e for e in _kept_digests() if e.get("folder") != _SOURCES["folder"]]
+    entries.insert(0, {k: _SOURCES[k] for k in ("folder", "stamp", "digest")})
+    try:
+        os.makedirs(cache_root(), exist_ok=True)
+        native.write_atomically(_digest_record(), json.dumps({"entries": entries[:KEEP_DIGESTS]}).encode())
+        _SOURCES["kept"] = True
+    except OSError:                          # a read-only cache: hash again next time
+        pass
 
 
 def _hash_sources(names):
@@ -151,12 +150,8 @@ def _digest_record():
 
 
 def _kept_digests():
-    try:
-        with open(_digest_record()) as f:
-            entries = json.load(f)
-        return [e for e in entries if isinstance(e, dict)] if isinstance(entries, list) else []
-    except (OSError, ValueError):
-        return []
+    entries = (native.read_record(_digest_record(), "entries") or {}).get("entries")
+    return [e for e in entries if isinstance(e, dict)] if isinstance(entries, list) else []
 
 
 def _kept_digest(stamp):

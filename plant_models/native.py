@@ -211,7 +211,7 @@ def _machine_of_host(folder):
     if host is None:
         return _machine()
     path = os.path.join(folder, f"{_MACHINE_RECORD}-{host}.json")
-    record = _read_record(path, "triple")
+    record = read_record(path, "triple")
     if record is None:
         record = _machine()
         try:
@@ -385,8 +385,9 @@ class Library:
         return address
 
 
-def _read_record(path, key):
-    """The JSON record at ``path`` (a host's machine), or None if it is missing, does not parse or lacks ``key``.
+def read_record(path, key):
+    """The JSON record at ``path`` (a host's machine, the sources' digests), or None if it is missing, does not parse
+    or lacks ``key``.
     Records are replaced whole (:func:`write_atomically`): a reader never pairs one compile's symbol with another's
     object."""
     try:

@@ -79,9 +79,9 @@ def test_the_cache_key_covers_every_kernel_source_and_nothing_else(tmp_path, mon
     hashed = []
     real = jit._hash_sources
     monkeypatch.setattr(jit, "_hash_sources", lambda names: hashed.append(1) or real(names))
-    monkeypatch.setattr(jit, "_DIGESTS", {})
+    monkeypatch.setattr(jit, "_SOURCES", {})
     assert jit.kernel_sources_digest() == base and hashed == []
-    monkeypatch.setattr(jit, "_DIGESTS", {})
+    monkeypatch.setattr(jit, "_SOURCES", {})
     stat = callee.stat()
     os.utime(callee, ns=(stat.st_atime_ns, stat.st_mtime_ns + 1))         # the same bytes, a new time stamp
     assert jit.kernel_sources_digest() == base and hashed == [1]
@@ -92,10 +92,10 @@ def test_the_kept_digests_stay_few_whatever_number_of_folders_comes(tmp_path, mo
     # KEEP_DIGESTS folders, not one more per run
     monkeypatch.setenv("HCM_CACHE_DIR", str(tmp_path))
     for k in range(jit.KEEP_DIGESTS + 5):
-        monkeypatch.setattr(jit, "_DIGESTS", {("f", "s"): {"digest": f"{k:020x}", "folder": f"/tmp/unzip{k}",
-                                                          "stamp": [["a.py", k, k]], "kept": False}})
+        monkeypatch.setattr(jit, "_SOURCES", {"digest": f"{k:020x}", "folder": f"/tmp/unzip{k}",
+                                              "stamp": [["a.py", k, k]], "kept": False})
         jit._keep_digest()
-    kept = json.loads((tmp_path / "source-digests.json").read_text())
+    kept = json.loads((tmp_path / "source-digests.json").read_text())["entries"]
     assert [e["folder"] for e in kept] == [f"/tmp/unzip{k}" for k in range(jit.KEEP_DIGESTS + 4, 4, -1)]
 
 
