@@ -6,7 +6,9 @@ temporary directory and run from there) and this checkout, so that a load change
 alike. Per scene it prints the best and median whole-command wall time of each, their ratio, the simulated-to-wall
 factor of the whole run (``sim_time_s / wall``), and this checkout's own breakdown from ``summary.run``
 (``startup_s``, ``simulate_s``, ``error_estimate_s``, ``output_s``) with the simulation plus error estimate as a
-factor of real time.
+factor of real time, best and median of the runs. For the demo, the same figure with ``--no-plot`` too: the plot
+worker imports matplotlib on the same two cores while the run and its twin simulate. Each absolute target is read
+on the median (the whole run's and the simulation's), the suite on its one run.
 
 The simulation plus error estimate is also timed side by side, in process: ``run_scene(scene)`` in a fresh
 interpreter of each tree (what a script or a tuning loop waits for on its first run: the plant's building, the
@@ -151,16 +153,42 @@ def measure_scene(trees, scene, tmp, repeat):
                 summaries.append(summary)
     runs = [s["run"] for s in summaries]
     in_process = {name: [] for name in trees}
+    no_plot = []
     if scene in TODAY_SIM_ESTIMATE:
-        for _ in range(repeat):
+        for k in range(repeat):
             for name, tree in trees.items():
                 in_process[name].append(in_process_time(tree, scene))
+            no_plot.append(inner_time(hcm_run(ROOT, scene, tmp / f"{scene}-no-plot-{k}", ["--no-plot"])[1]["run"]))
+    inner = [inner_time(r) for r in runs]
     return dict(scene=scene, sim=runs[0]["sim_time_s"], best={n: min(w) for n, w in walls.items()},
                 median={n: statistics.median(w) for n, w in walls.items()},
                 fastest=min(runs, key=lambda r: r["wall_time_s"]),
-                inner=min(r["simulate_s"] + r["error_estimate_s"] for r in runs),
+                inner=min(inner), inner_median=statistics.median(inner),
+                no_plot=(min(no_plot), statistics.median(no_plot)) if no_plot else None,
                 in_process={n: min(w) for n, w in in_process.items() if w},
                 estimate="error_estimate" in summaries[0]["numerics"])
+
+
+def inner_time(run):
+    """The simulation plus the error estimate of one run, s, from its ``summary.run``."""
+    return run["simulate_s"] + run["error_estimate_s"]
+
+
+def absolute(m):
+    """Issue 8's absolute targets for scene ``m``, each with the figure measured here: a list of texts."""
+    scene, sim, best, med = m["scene"], m["sim"], m["best"]["this"], m["median"]["this"]
+    if scene == "pneumatic_snap":
+        fast, typical = sim / m["inner"], sim / m["inner_median"]
+        return [f"whole run {best:.3f} s best, {med:.3f} s median against <= 1.0 s: {met(med <= 1.0)}",
+                f"simulation + error estimate {fast:.1f}x best, {typical:.1f}x median against >= 30x: "
+                f"{met(typical >= 30.0)}"]
+    need = {"can_grasp_release": 3.0, "pneumatic_pick_tape": 1.5}[scene]
+    return [f"whole run {sim / best:.2f}x best, {sim / med:.2f}x median against >= {need:g}x real time: "
+            f"{met(sim / med >= need)}"]
+
+
+def met(ok):
+    return "met" if ok else "not met"
 
 
 def report_scene(m, baseline):
@@ -179,7 +207,13 @@ def report_scene(m, baseline):
         estimate, share_cell = "no error estimate (the scene sets error_estimate = false)", "off in the scene"
     lines.append(f"  this run's breakdown (fastest): startup {fastest['startup_s']:.3f} s, simulate "
                  f"{fastest['simulate_s']:.3f} s, {estimate}, output {fastest['output_s']:.3f} s; simulation + "
-                 f"error estimate, best of the runs, {inner:.3f} s = {sim / inner:.1f}x real time")
+                 f"error estimate, best of the runs, {inner:.3f} s = {sim / inner:.1f}x real time, median "
+                 f"{m['inner_median']:.3f} s = {sim / m['inner_median']:.1f}x")
+    if m["no_plot"]:
+        lines.append(f"  the same with --no-plot (no plot worker importing matplotlib on the two cores meanwhile): "
+                     f"simulation + error estimate best {m['no_plot'][0]:.3f} s = {sim / m['no_plot'][0]:.1f}x, "
+                     f"median {m['no_plot'][1]:.3f} s = {sim / m['no_plot'][1]:.1f}x real time")
+    lines.append(f"  issue 8's target, absolute (on this host): {'; '.join(absolute(m))}")
     scene = m["scene"]
     need = needed(TODAY_WHOLE[scene], TARGET_WHOLE[scene])
     checks = [f"whole run {verdict(best['baseline'] / best['this'], need)}"]
@@ -193,7 +227,8 @@ def report_scene(m, baseline):
     lines.append(f"  the target as a speed-up over the baseline (issue 8's today / target): {'; '.join(checks)}")
     row = (f"| {scene} | {sim:.2f} | {best['baseline']:.2f} / {med['baseline']:.2f} | {best['this']:.2f} / "
            f"{med['this']:.2f} | {best['baseline'] / best['this']:.1f}x | {sim / best['this']:.2f}x | "
-           f"{sim / inner:.1f}x | {share_cell} | {TARGETS.get(scene, '-')} | {'; '.join(checks)} |")
+           f"{sim / inner:.1f}x / {sim / m['inner_median']:.1f}x | {share_cell} | {TARGETS.get(scene, '-')} | "
+           f"{'; '.join(absolute(m))} | {'; '.join(checks)} |")
     return lines, row
 
 
@@ -262,20 +297,26 @@ def main():
             say(f"plant kernel, 0.6 s of the demo's plant (1200 steps of 0.5 ms, {steps} internal steps): compiled "
                 f"{compiled:.3f} s CPU, plain Python {python:.3f} s CPU ({steps_py} internal steps): "
                 f"{python / compiled:.1f}x (target >= 20x)")
+        suite_row = "| test suite | - | - | - | - | - | - | - | <= 90 s | not measured (--suite) | - |"
         if args.suite:
             suites = {name: suite_time(tree) for name, tree in trees.items()}
             walls = {name: wall for name, (wall, _) in suites.items()}
+            mine = walls["this"]
+            speed_up = verdict(walls["baseline"] / mine, needed(TODAY_SUITE, TARGET_SUITE))
             say()
             say(f"test suite: baseline {walls['baseline']:.0f} s ({suites['baseline'][1]}), this "
-                f"{walls['this']:.0f} s ({suites['this'][1]}); ratio this / baseline "
-                f"{walls['this'] / walls['baseline']:.2f} (target <= 90 s on a quiet machine; as a speed-up over "
-                f"the baseline: {verdict(walls['baseline'] / walls['this'], needed(TODAY_SUITE, TARGET_SUITE))})")
+                f"{mine:.0f} s ({suites['this'][1]}); ratio this / baseline "
+                f"{mine / walls['baseline']:.2f} (target <= 90 s on a quiet machine: {met(mine <= TARGET_SUITE)}; "
+                f"as a speed-up over the baseline: {speed_up})")
+            suite_row = (f"| test suite | - | {walls['baseline']:.0f} | {mine:.0f} | {walls['baseline'] / mine:.2f}x "
+                         f"| - | - | - | <= 90 s | {mine:.0f} s: {met(mine <= TARGET_SUITE)} | {speed_up} |")
         say(f"load average {os.getloadavg()[0]:.2f} at the end")
     if args.write_docs:
         table = ["| scene | simulated s | baseline whole command s (best / median) | this (best / median) | "
-                 "speed-up (best) | whole run x real time | simulation + error estimate x real time | "
-                 "error estimate / simulation | target | the target as a speed-up over the baseline |",
-                 "|---|---|---|---|---|---|---|---|---|---|", *rows]
+                 "speed-up (best) | whole run x real time | simulation + error estimate x real time (best / median) "
+                 "| error estimate / simulation | target | the target, absolute, on this host | the target as a "
+                 "speed-up over the baseline |",
+                 "|---|---|---|---|---|---|---|---|---|---|---|", *rows, suite_row]
         write_docs("\n".join([head, "", *table, "", "```", *out, "```"]))
 
 
