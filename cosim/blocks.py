@@ -14,9 +14,9 @@ through fmpy's ``FMU2Slave``.
 import collections
 import difflib
 import logging
+import os
 import shutil
 import sys
-import tempfile
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
@@ -203,6 +203,9 @@ class PythonBlock(Block):
 _FMI_LOG_LEVELS = (logging.INFO, logging.WARNING, logging.WARNING, logging.ERROR, logging.CRITICAL, logging.INFO)
 _FMI_STATUS_NAMES = ("ok", "warning", "discard", "error", "fatal", "pending")
 
+# The FMU folders instantiated now, each with its count of instances (several blocks share a kept folder).
+_LIVE_UNZIPPED = collections.Counter()
+
 
 class FmuBlock(Block):
     """An FMI 2.0 co-simulation FMU as a block, through fmpy's ``FMU2Slave``.
@@ -246,6 +249,7 @@ class FmuBlock(Block):
         self.messages = collections.deque(maxlen=20)
         self._fmu = None
         self._unzipdir = None
+        self._unzip_temporary = False
         group = {"Enumeration": "Integer"}       # enumerations are read with fmi2GetInteger
         self._by_type = {kind: [v for v in md.modelVariables
                                 if v.causality == "output" and group.get(v.type, v.type) == kind]
@@ -278,12 +282,14 @@ class FmuBlock(Block):
 
     # --- lifecycle -------------------------------------------------------------------------------------------------
     def initialize(self, t0):
-        from fmpy import extract
         from fmpy.fmi2 import FMU2Slave
 
+        from cosim.fmu_unzip import unzipped
+
         self._worst = 0
-        self._unzipdir = tempfile.mkdtemp(prefix=f"cosim_{self.name}_")
-        extract(str(self.path), self._unzipdir)
+        folder, self._unzip_temporary = unzipped(self.path)
+        self._unzipdir = str(folder)
+        _LIVE_UNZIPPED[self._unzipdir] += 1
         md = self.model_description
         self._fmu = FMU2Slave(guid=md.guid, unzipDirectory=self._unzipdir,
                               modelIdentifier=md.coSimulation.modelIdentifier, instanceName=self.instance_name)
@@ -371,9 +377,15 @@ class FmuBlock(Block):
                 self._fmu.freeLibrary()
             self._fmu = None
         if self._unzipdir:
-            # pythonfmu's binary put the FMU's resources/ on sys.path; take it off again with the files
-            sys.path[:] = [p for p in sys.path if not p.startswith(self._unzipdir)]
-            shutil.rmtree(self._unzipdir, ignore_errors=True)
+            # pythonfmu's binary put the FMU's resources/ on sys.path: off again once no instance of this folder is
+            # left (a kept folder is the cache's, cosim.fmu_unzip; a temporary one goes with its files)
+            _LIVE_UNZIPPED[self._unzipdir] -= 1
+            if _LIVE_UNZIPPED[self._unzipdir] <= 0:
+                del _LIVE_UNZIPPED[self._unzipdir]
+                inside = self._unzipdir + os.sep
+                sys.path[:] = [p for p in sys.path if p != self._unzipdir and not p.startswith(inside)]
+            if self._unzip_temporary:
+                shutil.rmtree(self._unzipdir, ignore_errors=True)
             self._unzipdir = None
 
     # --- ports -----------------------------------------------------------------------------------------------------

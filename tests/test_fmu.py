@@ -178,6 +178,35 @@ def test_fmu_state_restores_the_whole_plant(fmu):
     assert runs[0][names.index("chamber_pressure")] > 10e3      # it was filling: the runs are not trivially equal
 
 
+def test_instances_of_one_fmu_share_its_kept_folder_and_leave_it_for_the_next(fmu):
+    # cosim.fmu_unzip: the second instance finds the folder the first unzipped; the FMU's resources/ (which
+    # pythonfmu's binary puts on sys.path) stay there while an instance lives, and the folder stays for the next one
+    first, second = FmuBlock("plant", fmu), FmuBlock("plant", fmu, instance_name="second")
+    first.initialize(0.0)
+    try:
+        second.initialize(0.0)
+        folder = first._unzipdir
+        assert second._unzipdir == folder and not first._unzip_temporary
+        resources = os.path.join(folder, "resources")
+        for block in (first, second):
+            block.do_step(0.0, H)
+        assert first.get_outputs(list(first.outputs)) == second.get_outputs(list(second.outputs))
+        first.terminate()
+        assert resources in sys.path
+        second.do_step(H, H)                            # the instance left goes on (the chamber at rest, Pa)
+        assert abs(second.get_outputs(["chamber_pressure"])[0]) < 1e-6
+    finally:
+        first.terminate()
+        second.terminate()
+    assert resources not in sys.path and os.path.isfile(os.path.join(resources, "slave.py"))
+    third = FmuBlock("plant", fmu)
+    third.initialize(0.0)
+    try:
+        assert third._unzipdir == folder
+    finally:
+        third.terminate()
+
+
 def test_an_unpowered_hold_costs_exactly_nothing_through_the_fmu(fmu):
     # The valves seat through the FMU's own interface too: fill, vent, close; once the exhaust has seated (its dead
     # time and closing time after the switch-off) every opening and the coil power read exactly 0 and the air and
