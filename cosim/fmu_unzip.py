@@ -58,14 +58,19 @@ def unzipped(path):
                 shutil.rmtree(folder)
             os.rename(partial, folder)
         except OSError:
-            shutil.rmtree(partial, ignore_errors=True)
             if not _complete(folder):                        # another process did not put it there either
                 raise
+        finally:                                             # gone already once renamed into place
+            shutil.rmtree(partial, ignore_errors=True)
         _prune(root, folder)
         return folder, False
     except OSError:
         temporary = tempfile.mkdtemp(prefix="cosim_fmu_")
-        _extract(path, temporary)
+        try:
+            _extract(path, temporary)
+        except BaseException:
+            shutil.rmtree(temporary, ignore_errors=True)
+            raise
         return Path(temporary), True
 
 

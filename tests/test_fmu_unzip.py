@@ -111,3 +111,11 @@ def test_the_cache_keeps_the_most_recently_used_and_nothing_it_did_not_write_goe
     left = sorted(p.name for p in cache.iterdir())
     assert left == sorted([".unzip-fresh", "mine-0123456789abcdef", "notes.txt", *(f.name for f in folders[2:])])
     assert (cache / "notes.txt").read_text() == "mine"
+
+
+def test_a_file_that_is_not_an_fmu_leaves_no_folder(tmp_path, cache):
+    bad = tmp_path / "GripperPlant.fmu"
+    bad.write_bytes(b"not a zip archive")
+    with pytest.raises(zipfile.BadZipFile):
+        fmu_unzip.unzipped(bad)
+    assert list(cache.iterdir()) == []
