@@ -15,7 +15,6 @@ import collections
 import difflib
 import logging
 import os
-import shutil
 import sys
 from dataclasses import dataclass
 from fractions import Fraction
@@ -249,7 +248,7 @@ class FmuBlock(Block):
         self.messages = collections.deque(maxlen=20)
         self._fmu = None
         self._unzipdir = None
-        self._unzip_temporary = False
+        self._unzipped = None             # cosim.fmu_unzip.Unzipped: the folder, leased while initialized
         group = {"Enumeration": "Integer"}       # enumerations are read with fmi2GetInteger
         self._by_type = {kind: [v for v in md.modelVariables
                                 if v.causality == "output" and group.get(v.type, v.type) == kind]
@@ -287,8 +286,8 @@ class FmuBlock(Block):
         from cosim.fmu_unzip import unzipped
 
         self._worst = 0
-        folder, self._unzip_temporary = unzipped(self.path)
-        self._unzipdir = str(folder)
+        self._unzipped = unzipped(self.path)
+        self._unzipdir = str(self._unzipped.folder)
         _LIVE_UNZIPPED[self._unzipdir] += 1
         md = self.model_description
         self._fmu = FMU2Slave(guid=md.guid, unzipDirectory=self._unzipdir,
@@ -384,9 +383,8 @@ class FmuBlock(Block):
                 del _LIVE_UNZIPPED[self._unzipdir]
                 inside = self._unzipdir + os.sep
                 sys.path[:] = [p for p in sys.path if p != self._unzipdir and not p.startswith(inside)]
-            if self._unzip_temporary:
-                shutil.rmtree(self._unzipdir, ignore_errors=True)
-            self._unzipdir = None
+            self._unzipped.release()
+            self._unzipdir = self._unzipped = None
 
     # --- ports -----------------------------------------------------------------------------------------------------
     def _write(self, var, value):

@@ -8,8 +8,10 @@ file's content names its folder (``fmu-unzipped/<stem>-<digest>`` in ``plant_mod
 next instance of the same file, in this process or another, finds it unzipped; an edited or rebuilt FMU is another
 folder. A folder is unzipped beside its final name and renamed into place, so no process sees a half-unzipped one,
 and it counts as unzipped only while every member the archive lists is there at its size (the record, written
-last). The :data:`KEEP_UNZIPPED` most recently used folders are kept. Where the cache cannot be written, a temporary
-folder as before, which the caller removes.
+last). The :data:`KEEP_UNZIPPED` most recently used folders are kept, and never one an instance is using: each
+instance holds a shared lock on its folder's record until :meth:`Unzipped.release` (``fcntl.flock``; where there is
+no ``fcntl``, as on Windows, the keeping policy alone). Where the cache cannot be written, a temporary folder as
+before, removed at release.
 """
 
 import hashlib
@@ -21,6 +23,11 @@ import tempfile
 import time
 import zipfile
 from pathlib import Path
+
+try:
+    import fcntl
+except ImportError:                                     # Windows: no leases
+    fcntl = None
 
 KEEP_UNZIPPED = 8
 """Unzipped FMUs the cache keeps, the most recently used first (GripperPlant.fmu unzipped: about 1 MB)."""
@@ -34,6 +41,22 @@ PARTIAL_AGE_S = 3600.0
 """A partial folder older than this (s) was left by a process that was stopped while unzipping: it is removed."""
 
 
+class Unzipped:
+    """An FMU's folder while an instance uses it: ``folder`` (a Path), ``temporary`` (the cache could not be
+    written: the folder is removed at :meth:`release`; otherwise it is the cache's, shared, and left as it is)."""
+
+    def __init__(self, folder, temporary, lease=None):
+        self.folder, self.temporary, self._lease = Path(folder), temporary, lease
+
+    def release(self):
+        """The instance is done with the folder (the second call does nothing)."""
+        if self._lease is not None:
+            self._lease.close()                          # closing the file gives its lock back
+            self._lease = None
+        if self.temporary and self.folder.exists():
+            shutil.rmtree(self.folder, ignore_errors=True)
+
+
 def cache_folder():
     from plant_models.jit import cache_root
 
@@ -41,14 +64,14 @@ def cache_folder():
 
 
 def unzipped(path):
-    """``(folder, temporary)``: the FMU file ``path`` unzipped. ``temporary``: the folder is the caller's to remove
-    (the cache could not be written); otherwise it is the cache's, shared, and must be left as it is."""
+    """:class:`Unzipped`: the FMU file ``path`` unzipped, the folder leased to the caller until it releases it."""
     path = Path(path)
     root = cache_folder()
     folder = root / f"{_stem(path)}-{hashlib.sha256(path.read_bytes()).hexdigest()[:16]}"
-    if _complete(folder):
+    lease = _lease(folder)
+    if lease is not None:
         _touch(folder)
-        return folder, False
+        return Unzipped(folder, False, lease)
     try:
         root.mkdir(parents=True, exist_ok=True)
         partial = Path(tempfile.mkdtemp(prefix=_PARTIAL, dir=root))
@@ -62,8 +85,11 @@ def unzipped(path):
                 raise
         finally:                                             # gone already once renamed into place
             shutil.rmtree(partial, ignore_errors=True)
+        lease = _lease(folder)
+        if lease is None:                                    # pruned by another process at once: unzip here
+            raise OSError(f"{folder} went as it was unzipped")
         _prune(root, folder)
-        return folder, False
+        return Unzipped(folder, False, lease)
     except OSError:
         temporary = tempfile.mkdtemp(prefix="cosim_fmu_")
         try:
@@ -71,7 +97,25 @@ def unzipped(path):
         except BaseException:
             shutil.rmtree(temporary, ignore_errors=True)
             raise
-        return Path(temporary), True
+        return Unzipped(temporary, True)
+
+
+def _lease(folder):
+    """The record of a complete ``folder``, open with a shared lock (or open only, without ``fcntl``), or None
+    when the folder is not complete. The lock comes first: a folder checked after it cannot be pruned meanwhile."""
+    try:
+        record = open(folder / RECORD, "rb")
+    except OSError:
+        return None
+    try:
+        if fcntl is not None:
+            fcntl.flock(record.fileno(), fcntl.LOCK_SH)
+        if _complete(folder):
+            return record
+    except OSError:
+        pass
+    record.close()
+    return None
 
 
 def _stem(path):
@@ -128,4 +172,20 @@ def _prune(root, current):
         except OSError:
             pass
     for e in old:
-        shutil.rmtree(e, ignore_errors=True)
+        _remove_unused(e)
+
+
+def _remove_unused(folder):
+    """Remove a kept or partial ``folder`` unless an instance holds its record's lock."""
+    try:
+        record = open(folder / RECORD, "rb")
+    except OSError:                                      # a partial folder, or one without its record
+        shutil.rmtree(folder, ignore_errors=True)
+        return
+    with record:
+        if fcntl is not None:
+            try:
+                fcntl.flock(record.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:                              # in use: kept until a later prune
+                return
+        shutil.rmtree(folder, ignore_errors=True)

@@ -186,7 +186,7 @@ def test_instances_of_one_fmu_share_its_kept_folder_and_leave_it_for_the_next(fm
     try:
         second.initialize(0.0)
         folder = first._unzipdir
-        assert second._unzipdir == folder and not first._unzip_temporary
+        assert second._unzipdir == folder and not first._unzipped.temporary
         resources = os.path.join(folder, "resources")
         for block in (first, second):
             block.do_step(0.0, H)

@@ -28,24 +28,35 @@ def archive(path, members=MEMBERS, extra=""):
     return path
 
 
+def release(unzipped):
+    """The folder of an instance done with it."""
+    unzipped.release()
+    return unzipped.folder
+
+
 def test_the_next_instance_finds_the_folder_the_first_unzipped(tmp_path, cache):
     fmu = archive(tmp_path / "GripperPlant.fmu")
-    folder, temporary = fmu_unzip.unzipped(fmu)
-    assert not temporary and folder.parent == cache and folder.name.startswith("GripperPlant-")
+    first = fmu_unzip.unzipped(fmu)
+    folder = first.folder
+    assert not first.temporary and folder.parent == cache and folder.name.startswith("GripperPlant-")
     assert (folder / "resources" / "slave.py").read_text() == "x = 1\n"
     (folder / "resources" / "__pycache__").mkdir()                 # what an import writes there is not a member
     written = (folder / "resources" / "slave.py").stat().st_mtime_ns
-    again, temporary = fmu_unzip.unzipped(fmu)
-    assert again == folder and not temporary
+    again = fmu_unzip.unzipped(fmu)
+    assert again.folder == folder and not again.temporary
     assert (folder / "resources" / "slave.py").stat().st_mtime_ns == written      # not unzipped again
     assert [p.name for p in cache.iterdir()] == [folder.name]                     # no partial folder left
+    first.release()
+    again.release()
+    again.release()
+    assert (folder / "resources" / "slave.py").is_file()                         # the cache's: left for the next
 
 
 def test_an_fmu_rebuilt_at_the_same_path_gets_its_own_folder(tmp_path, cache):
     fmu = archive(tmp_path / "GripperPlant.fmu")
-    first, _ = fmu_unzip.unzipped(fmu)
+    first = release(fmu_unzip.unzipped(fmu))
     archive(fmu, extra="rebuilt")
-    second, _ = fmu_unzip.unzipped(fmu)
+    second = release(fmu_unzip.unzipped(fmu))
     assert second != first and (second / "documentation" / "extra.txt").read_text() == "rebuilt"
     assert not (first / "documentation").exists()
 
@@ -53,12 +64,13 @@ def test_an_fmu_rebuilt_at_the_same_path_gets_its_own_folder(tmp_path, cache):
 @pytest.mark.parametrize("damage", ["deleted", "truncated", "no record"])
 def test_a_damaged_folder_is_unzipped_again(tmp_path, cache, damage):
     fmu = archive(tmp_path / "GripperPlant.fmu")
-    folder, _ = fmu_unzip.unzipped(fmu)
+    folder = release(fmu_unzip.unzipped(fmu))
     binary = folder / "binaries" / "linux64" / "GripperPlant.so"
     {"deleted": binary.unlink, "truncated": lambda: binary.write_bytes(b"\0" * 10),
      "no record": (folder / fmu_unzip.RECORD).unlink}[damage]()
-    again, temporary = fmu_unzip.unzipped(fmu)
-    assert again == folder and not temporary and binary.read_bytes() == b"\0" * 100
+    again = fmu_unzip.unzipped(fmu)
+    again.release()
+    assert again.folder == folder and not again.temporary and binary.read_bytes() == b"\0" * 100
     assert [p.name for p in cache.iterdir()] == [folder.name]
 
 
@@ -66,14 +78,13 @@ def test_where_the_cache_cannot_be_written_the_folder_is_temporary(tmp_path, mon
     blocker = tmp_path / "not-a-folder"
     blocker.write_text("mine")
     monkeypatch.setattr(fmu_unzip, "cache_folder", lambda: blocker / "fmu-unzipped")
-    folder, temporary = fmu_unzip.unzipped(archive(tmp_path / "GripperPlant.fmu"))
+    unzipped = fmu_unzip.unzipped(archive(tmp_path / "GripperPlant.fmu"))
     try:
-        assert temporary and (folder / "resources" / "slave.py").read_text() == "x = 1\n"
+        assert unzipped.temporary and (unzipped.folder / "resources" / "slave.py").read_text() == "x = 1\n"
         assert blocker.read_text() == "mine"
     finally:
-        if temporary:
-            import shutil
-            shutil.rmtree(folder)
+        unzipped.release()
+    assert not unzipped.folder.exists()
 
 
 def test_a_folder_another_process_put_in_place_first_is_used(tmp_path, cache, monkeypatch):
@@ -85,9 +96,10 @@ def test_a_folder_another_process_put_in_place_first_is_used(tmp_path, cache, mo
         fmu_unzip._extract(fmu, dst)
         raise FileExistsError(dst)
     monkeypatch.setattr(fmu_unzip.os, "rename", lost_the_race)
-    folder, temporary = fmu_unzip.unzipped(fmu)
+    unzipped = fmu_unzip.unzipped(fmu)
     monkeypatch.setattr(fmu_unzip.os, "rename", rename)
-    assert not temporary and fmu_unzip._complete(folder)
+    folder = release(unzipped)
+    assert not unzipped.temporary and fmu_unzip._complete(folder)
     assert [p.name for p in cache.iterdir()] == [folder.name]      # this process's partial folder is gone
 
 
@@ -103,11 +115,13 @@ def test_the_cache_keeps_the_most_recently_used_and_nothing_it_did_not_write_goe
     os.utime(stale, (hours_ago, hours_ago))
     folders = []
     for k in range(5):
-        folder, _ = fmu_unzip.unzipped(archive(tmp_path / f"P{k}.fmu", extra=str(k)))
+        unzipped = fmu_unzip.unzipped(archive(tmp_path / f"P{k}.fmu", extra=str(k)))
+        unzipped.release()
+        folder = unzipped.folder
         used = time.time() - 100 + k                                 # used in this order, a second apart
         os.utime(folder / fmu_unzip.RECORD, (used, used))
         folders.append(folder)
-    fmu_unzip.unzipped(tmp_path / "P4.fmu")
+    fmu_unzip.unzipped(tmp_path / "P4.fmu").release()
     left = sorted(p.name for p in cache.iterdir())
     assert left == sorted([".unzip-fresh", "mine-0123456789abcdef", "notes.txt", *(f.name for f in folders[2:])])
     assert (cache / "notes.txt").read_text() == "mine"
@@ -119,3 +133,14 @@ def test_a_file_that_is_not_an_fmu_leaves_no_folder(tmp_path, cache):
     with pytest.raises(zipfile.BadZipFile):
         fmu_unzip.unzipped(bad)
     assert list(cache.iterdir()) == []
+
+
+@pytest.mark.skipif(fmu_unzip.fcntl is None, reason="no fcntl: the keeping policy alone")
+def test_a_folder_an_instance_uses_is_not_pruned_until_it_is_released(tmp_path, cache, monkeypatch):
+    monkeypatch.setattr(fmu_unzip, "KEEP_UNZIPPED", 1)
+    used = fmu_unzip.unzipped(archive(tmp_path / "A.fmu", extra="a"))
+    fmu_unzip.unzipped(archive(tmp_path / "B.fmu", extra="b")).release()        # beyond the one kept: A in use
+    assert fmu_unzip._complete(used.folder)
+    used.release()
+    fmu_unzip.unzipped(archive(tmp_path / "C.fmu", extra="c")).release()
+    assert not used.folder.exists() and len(list(cache.iterdir())) == 1
