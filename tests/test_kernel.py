@@ -88,7 +88,8 @@ def test_the_cache_key_covers_every_kernel_source_and_nothing_else(tmp_path, mon
 
 
 def test_the_kept_digests_stay_few_whatever_number_of_folders_comes(tmp_path, monkeypatch):
-    # the FMU's sources are unzipped to a new folder at every instantiation: the record keeps the most recent
+    # the FMU's sources come unzipped in many folders (one per FMU file in the bench's cache, a new one at every
+    # instantiation by an importer such as fmpy's extract): the record keeps the most recent
     # KEEP_DIGESTS folders, not one more per run
     monkeypatch.setenv("HCM_CACHE_DIR", str(tmp_path))
     for k in range(jit.KEEP_DIGESTS + 5):
