@@ -175,16 +175,20 @@ def inner_time(run):
 
 
 def absolute(m):
-    """Issue 8's absolute targets for scene ``m``, each with the figure measured here: a list of texts."""
+    """Issue 8's absolute targets for scene ``m`` (TARGET_WHOLE, TARGET_SIM_ESTIMATE), each with the figure measured
+    here, read on the median: a list of texts."""
     scene, sim, best, med = m["scene"], m["sim"], m["best"]["this"], m["median"]["this"]
-    if scene == "pneumatic_snap":
-        fast, typical = sim / m["inner"], sim / m["inner_median"]
-        return [f"whole run {best:.3f} s best, {med:.3f} s median against <= 1.0 s: {met(med <= 1.0)}",
-                f"simulation + error estimate {fast:.1f}x best, {typical:.1f}x median against >= 30x: "
-                f"{met(typical >= 30.0)}"]
-    need = {"can_grasp_release": 3.0, "pneumatic_pick_tape": 1.5}[scene]
-    return [f"whole run {sim / best:.2f}x best, {sim / med:.2f}x median against >= {need:g}x real time: "
-            f"{met(sim / med >= need)}"]
+    allowed = TARGET_WHOLE[scene]                         # s, the whole run
+    if scene == "pneumatic_snap":                         # the issue gives the demo's target in seconds
+        texts = [f"whole run {best:.3f} s best, {med:.3f} s median against <= {allowed:g} s: {met(med <= allowed)}"]
+    else:
+        texts = [f"whole run {sim / best:.2f}x best, {sim / med:.2f}x median against >= {sim / allowed:g}x real "
+                 f"time: {met(med <= allowed)}"]
+    if scene in TARGET_SIM_ESTIMATE:
+        allowed = TARGET_SIM_ESTIMATE[scene]
+        texts.append(f"simulation + error estimate {sim / m['inner']:.1f}x best, {sim / m['inner_median']:.1f}x "
+                     f"median against >= {sim / allowed:g}x: {met(m['inner_median'] <= allowed)}")
+    return texts
 
 
 def met(ok):
@@ -297,7 +301,7 @@ def main():
             say(f"plant kernel, 0.6 s of the demo's plant (1200 steps of 0.5 ms, {steps} internal steps): compiled "
                 f"{compiled:.3f} s CPU, plain Python {python:.3f} s CPU ({steps_py} internal steps): "
                 f"{python / compiled:.1f}x (target >= 20x)")
-        suite_row = "| test suite | - | - | - | - | - | - | - | <= 90 s | not measured (--suite) | - |"
+        suite_row = f"| test suite | - | - | - | - | - | - | - | <= {TARGET_SUITE:g} s | not measured (--suite) | - |"
         if args.suite:
             suites = {name: suite_time(tree) for name, tree in trees.items()}
             walls = {name: wall for name, (wall, _) in suites.items()}
@@ -306,10 +310,12 @@ def main():
             say()
             say(f"test suite: baseline {walls['baseline']:.0f} s ({suites['baseline'][1]}), this "
                 f"{mine:.0f} s ({suites['this'][1]}); ratio this / baseline "
-                f"{mine / walls['baseline']:.2f} (target <= 90 s on a quiet machine: {met(mine <= TARGET_SUITE)}; "
+                f"{mine / walls['baseline']:.2f} (target <= {TARGET_SUITE:g} s on a quiet machine: "
+                f"{met(mine <= TARGET_SUITE)}; "
                 f"as a speed-up over the baseline: {speed_up})")
             suite_row = (f"| test suite | - | {walls['baseline']:.0f} | {mine:.0f} | {walls['baseline'] / mine:.2f}x "
-                         f"| - | - | - | <= 90 s | {mine:.0f} s: {met(mine <= TARGET_SUITE)} | {speed_up} |")
+                         f"| - | - | - | <= {TARGET_SUITE:g} s | {mine:.0f} s: {met(mine <= TARGET_SUITE)} | "
+                         f"{speed_up} |")
         say(f"load average {os.getloadavg()[0]:.2f} at the end")
     if args.write_docs:
         table = ["| scene | simulated s | baseline whole command s (best / median) | this (best / median) | "
