@@ -37,8 +37,8 @@ SEG_COLS = 12
 
 # control vector
 (K_ADAPTIVE, K_RTOL, K_H_MAX, K_H_MIN, K_H_FIXED, K_NEWTON_KAPPA, K_MAX_NEWTON, K_EVENTS, K_HULL_SLACK,
- K_ERR_EXPONENT, K_DENSE) = range(11)
-N_CONTROL = 11
+ K_ERR_EXPONENT, K_DENSE, K_NEWTON_CONTRACTION) = range(12)
+N_CONTROL = 12
 
 # statistics (accumulated across calls)
 (ST_STEPS, ST_REJECTED, ST_NEWTON_FAILURES, ST_NEWTON_ITERATIONS, ST_RHS, ST_JACOBIANS, ST_HULL_REJECTIONS,
@@ -178,7 +178,9 @@ def _step(t, x, h, seg, k, tau, prm, A, b, bhat, c, ctl, atol, K, x_new, err, st
     n = N_STATE
     u, dx, rc, rr, Jf, J, piv, z, base, scale = w
     rtol, kappa, max_newton = ctl[K_RTOL], ctl[K_NEWTON_KAPPA], int(ctl[K_MAX_NEWTON])
+    by_contraction = ctl[K_NEWTON_CONTRACTION] > 0.0
     gh = A[s - 1, s - 1] * h
+    theta = 1.0                     # Newton's contraction (none measured yet)
     inputs_at(t, seg, k, tau, u)
     if not jacobian(t, x, u, prm, J, rc, rr, Jf):
         return False
@@ -231,6 +233,7 @@ def _step(t, x, h, seg, k, tau, prm, A, b, bhat, c, ctl, atol, K, x_new, err, st
         else:
             K[i, :] = 0.0
         converged = False
+        conv_prev = math.inf
         for it in range(max_newton):
             for j in range(n):
                 z[j] = base[j] + gh * K[i, j]
@@ -249,9 +252,15 @@ def _step(t, x, h, seg, k, tau, prm, A, b, bhat, c, ctl, atol, K, x_new, err, st
                     conv = e if math.isfinite(e) else math.inf
             if conv == math.inf:
                 return False
-            if conv < kappa:
+            # converged: an update below kappa or, with ctl[K_NEWTON_CONTRACTION], an iterate whose remaining error,
+            # about theta / (1 - theta) times the update, is below it (theta: the contraction of the last two
+            # updates, this stage's or, before its second, the step's last; Hairer & Wanner, Solving ODEs II, IV.8)
+            if it > 0:
+                theta = conv / conv_prev
+            if conv < kappa or (by_contraction and theta < 1.0 and conv * theta < kappa * (1.0 - theta)):
                 converged = True
                 break
+            conv_prev = conv
         if not converged:
             return False
     for j in range(n):
