@@ -26,12 +26,11 @@ TIGHTENING = 8.0             # the replay twin's tolerance is the run's divided 
 # ...and its largest step the run's divided by TIGHTENING ** (1/3): the same factor for a third-order method's error.
 # Where the largest step, not the tolerance, sets a free-stepping run's steps (loose tolerances, the approach to pad
 # contact), a twin with the run's largest step shares the run's error and their difference misses it.
-# ...and its Newton stopping fraction the run's divided by TIGHTENING ** 2: the Newton error a stopping test relative
-# to the tolerance leaves does not follow the method's order, and at loose tolerances (rtol 1e-4) a twin at only rtol/8
-# kept enough of it to read the onset's error 5x low; at kappa/64 its Newton error is negligible against the run's.
-# ...and it stops on the update's own size (``newton_stop="update"``), not on the error the updates' contraction
-# predicts, as the run does: a twin stopping as the run does read the onset's and contact time's errors at rtol 1e-4
-# 0.38 and 0.33 of their size; the stricter test in the twin alone, 0.73 and 0.67.
+# ...and its Newton stopping fraction the run's divided by TIGHTENING ** 4: the Newton error a stopping test relative
+# to the tolerance leaves does not follow the method's order, and at loose tolerances (rtol 1e-4) a twin whose Newton
+# stopped as the run's does read the onset's and contact time's errors 0.38 and 0.33 of their size (0.03-0.2 with an
+# earlier test on the updates' size at kappa / 8 or / 1); at kappa / 8^4, 0.90 and 0.81, in 13 % fewer iterations
+# than that earlier test took at kappa / 64 for 0.73 and 0.67 (docs/numerics.md, "Newton").
 SDIRK2_TWIN_RTOL = 1e-8      # tolerance of the replay twin of a fixed-step (sdirk2, rk4) run
 PYMUNK_BUDGET = 0.3          # the pymunk twin may cost this fraction of the run (it runs at half steps: 2x per s)
 
@@ -93,9 +92,9 @@ class ReplayTwin:
             num = self.scene.numerics
             adaptive = num.method == "esdirk3"
             step = num.step / TIGHTENING ** (1.0 / 3.0) if adaptive else max(num.step, 5e-3)
-            kappa = (num.newton_kappa if adaptive else NEWTON_KAPPA) / TIGHTENING ** 2
+            kappa = (num.newton_kappa if adaptive else NEWTON_KAPPA) / TIGHTENING ** 4
             twin = GripperPlant(self.scene.params, Numerics(method="esdirk3", rtol=_twin_tolerance(num)[0],
-                                                            step=step, newton_kappa=kappa, newton_stop="update"))
+                                                            step=step, newton_kappa=kappa))
             self.x = twin.replay(self.commands, self.times)
             self.events, self.prm = twin.events, twin.prm
         except BaseException as exc:         # reported by join(), in the caller's thread

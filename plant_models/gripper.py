@@ -38,12 +38,12 @@ TYPICAL = np.array([1e5, 1e-5, 1e5, 1e-5, 1e-2, 1e-2, 1.0, 1.0, 1e-5, 1e-5])
 # sdirk2's Newton scales (the fixed-step method's, unchanged from its introduction)
 NEWTON_ATOL = np.array([10.0, 1e-9, 10.0, 1e-9, 1e-6, 1e-6, 1e-4, 1e-4, 1e-9, 1e-9])
 METHODS = ("esdirk3", "sdirk2", "rk4", "scipy")
-NEWTON_STOPS = ("contraction", "update")
 SCIPY_ATOL_FRACTION = 1e-4  # the scipy reference's absolute tolerances, as a fraction of NEWTON_ATOL
-# esdirk3's Newton stops when an update is this fraction of the error scale. With dirk's stage predictors, 0.01 left
-# a Newton error that the run and its replay twin share, so their difference missed it (the demo's contact time at
-# rtol 1e-3: estimate 0.10 of the error); 0.003 keeps the estimates about where 0.01 without predictors had them, in
-# 11-12 % fewer iterations (docs/parameters.md).
+# esdirk3's Newton stops when an iterate is this fraction of the error scale off (its update below it, or the update
+# times theta / (1 - theta), theta the updates' contraction: plant_models.dirk). With dirk's stage predictors and a
+# test on the update alone, 0.01 left a Newton error that the run and its replay twin share, so their difference
+# missed it (the demo's contact time at rtol 1e-3: estimate 0.10 of the error); 0.003 kept the estimates about where
+# 0.01 without predictors had them (docs/parameters.md).
 NEWTON_KAPPA = 0.003
 EVENT_CAPACITY = 64
 SEGMENTS = 256            # segments one plant step may hold before its scratch arrays grow
@@ -92,18 +92,13 @@ class Numerics:
     step: float = 5.0e-3         # s: the largest internal step (esdirk3), the fixed one (sdirk2, rk4)
     on_unstable: str = "refuse"  # rk4 beyond its stability limit: "refuse" or "substep"
     rtol: float = 1e-6           # esdirk3: relative error tolerance (absolute: rtol x TYPICAL); sdirk2: Newton's
-    newton_kappa: float = NEWTON_KAPPA   # esdirk3: Newton stops at an update this fraction of the error scale...
-    newton_stop: str = "contraction"     # ...or ("contraction") at an iterate whose error the updates' contraction
-    #                                      puts below it; "update": the update alone (the replay twin's: a reference)
+    newton_kappa: float = NEWTON_KAPPA   # esdirk3: Newton stops at an iterate this fraction of the error scale off
     scipy_rtol: float = 1e-10
     coupling_step: float = 5e-4  # s: the operator-splitting step between the pymunk fingers and the chambers
 
     def __post_init__(self):
         if self.method not in METHODS:
             raise ModelConfigError(f"numerics.method = {self.method!r} is not allowed: one of {', '.join(METHODS)}")
-        if self.newton_stop not in NEWTON_STOPS:
-            raise ModelConfigError(f"numerics.newton_stop = {self.newton_stop!r} is not allowed: one of "
-                                   f"{', '.join(NEWTON_STOPS)}")
 
 
 class ReducedOrderFinger:
@@ -231,7 +226,7 @@ class GripperPlant:
         # free steps: the reduced-order finger's steps go past the communication points (dense output). The pymunk
         # finger moves the state between its coupling steps, so its chambers' steps end at each of them.
         self._ctl[dirk.K_DENSE] = 1.0 if num.method == "esdirk3" and self.finger.kind == "rom" else 0.0
-        self._ctl[dirk.K_NEWTON_CONTRACTION] = 1.0 if adaptive and num.newton_stop == "contraction" else 0.0
+        self._ctl[dirk.K_NEWTON_CONTRACTION] = 1.0 if adaptive else 0.0    # sdirk2: its update is its tolerance
 
     def initial_state(self):
         """Both chambers vented at atmospheric pressure and temperature, finger open at rest."""

@@ -201,11 +201,8 @@ PARAMETERS = {
     "step": _p("s", "internal step: the largest (esdirk3), the fixed one (sdirk2, rk4)", 0.0, 0.1, True),
     "on_unstable": Parameter("", "explicit step beyond its stability limit", choices=("refuse", "substep")),
     "rtol": _p("1", "relative error tolerance (esdirk3) or Newton tolerance (sdirk2)", 0.0, 0.1, True),
-    "newton_kappa": _p("1", "esdirk3's Newton stopping fraction of the error scale (newton_stop says of what)", 0.0,
-                       1.0, True),
-    "newton_stop": Parameter("", "esdirk3's Newton stops at an iterate whose error its updates' contraction puts "
-                                 "below newton_kappa (contraction), or at an update below it (update)",
-                             choices=("contraction", "update")),
+    "newton_kappa": _p("1", "esdirk3's Newton stops at an iterate this fraction of the error scale off", 0.0, 1.0,
+                       True),
     "scipy_rtol": _p("1", "relative tolerance of the scipy reference path", 0.0, 0.1, True),
     "coupling_step": _p("s", "operator-splitting step between the pymunk fingers and the chambers", 0.0, 0.1, True),
 }
