@@ -403,6 +403,7 @@ def advance(x, t0, seg, tau, prm, A, b, bhat, c, ctl, atol, t_out, x_out, ev, n_
     last_contact = hstate[1] if hstate[1] != 0.0 else (1.0 if x[Q1] > levels[EV_CONTACT] else -1.0)
     t = t0
     h_try = hstate[0] if hstate[0] > 0.0 else h_max
+    grow = 5.0                                      # the step may grow by this, but not right after a rejection
     h_retry = math.inf                              # a fixed step that failed is retried at half its size
     j_out = 0
     for k in range(seg.shape[0]):
@@ -432,8 +433,10 @@ def advance(x, t0, seg, tau, prm, A, b, bhat, c, ctl, atol, t_out, x_out, ev, n_
                     if h <= h_min:
                         return FAIL_STEP
                     h_try = max(h * max(0.2, 0.9 * e ** exponent), h_min)
+                    grow = 1.0
                     continue
-                h_try = h * (5.0 if e == 0.0 else min(5.0, max(0.2, 0.9 * e ** exponent)))
+                h_try = h * (grow if e == 0.0 else min(grow, max(0.2, 0.9 * e ** exponent)))
+                grow = 5.0
             t_new = t_stop if h == remaining else t + h
             if events:
                 status, retake, last_contact = _log_events(t, t_new - t, x, x_new, levels, ev, n_ev, stats,
