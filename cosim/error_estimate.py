@@ -5,7 +5,9 @@
   output at the run's communication points. A schedule's commands are known before the run: its twin
   (``schedule_twin``) runs in a thread beside the run, started once the run's own plant is built (building a plant
   is Python, which holds the GIL: two built at once only take turns), so that the user waits for it only as long as
-  it outlasts the run. The commands are the run's own (the schedule's or the firmware's), so the twin measures the
+  it outlasts the run. Its own plant is built and its kernel loaded in the caller's thread before that thread
+  starts: Python in the thread would trade the GIL with the run's master at the interpreter's switch interval (5 ms),
+  which cost the demo's first run 2-8 ms. The commands are the run's own (the schedule's or the firmware's), so the twin measures the
   plant's integration error, not the closed loop's (the firmware's sampling is part of the model,
   docs/numerics.md). With an error roughly proportional to the tolerance, the run's error is the difference times
   ``TIGHTENING / (TIGHTENING - 1)``.
@@ -73,8 +75,9 @@ def _twin_tolerance(numerics):
 
 class ReplayTwin:
     """The replay twin of a reduced-order run: the plant alone, the run's commands at their times, in one kernel call
-    with dense output at the run's communication points; ``start()`` runs it in a thread (its kernel releases the
-    GIL, so on a second core it costs the run no time), ``join()`` waits for it.
+    with dense output at the run's communication points; ``start()`` prepares it in the caller's thread (its plant
+    built, its kernel loaded: Python) and integrates it in a thread of its own (the kernel releases the GIL, so on a
+    second core it costs the run little), ``join()`` waits for it.
 
     ``commands``: [(t, input, value)]; ``times``: the communication points (s)."""
 
@@ -82,9 +85,11 @@ class ReplayTwin:
         self.scene, self.commands, self.times = scene, commands, np.asarray(times, dtype=float)
         self.x = self.events = self.error = None
         self.cpu_s = self.wall_s = 0.0
-        self._thread = None
+        self._thread = self._plant = self._integrate = None
 
-    def run(self):
+    def prepare(self):
+        """The twin's plant and all its replay needs but the integration (Python, in the caller's thread: in another
+        it would hold the GIL against the caller's own Python)."""
         from plant_models.gripper import NEWTON_KAPPA, GripperPlant, Numerics
 
         cpu0, wall0 = time.thread_time(), time.perf_counter()
@@ -93,19 +98,36 @@ class ReplayTwin:
             adaptive = num.method == "esdirk3"
             step = num.step / TIGHTENING ** (1.0 / 3.0) if adaptive else max(num.step, 5e-3)
             kappa = (num.newton_kappa if adaptive else NEWTON_KAPPA) / TIGHTENING ** 4
-            twin = GripperPlant(self.scene.params, Numerics(method="esdirk3", rtol=_twin_tolerance(num)[0],
-                                                            step=step, newton_kappa=kappa))
-            self.x = twin.replay(self.commands, self.times)
-            self.events, self.prm = twin.events, twin.prm
+            self._plant = GripperPlant(self.scene.params, Numerics(method="esdirk3", rtol=_twin_tolerance(num)[0],
+                                                                   step=step, newton_kappa=kappa))
+            self._integrate = self._plant.prepare_replay(self.commands, self.times)
         except BaseException as exc:         # reported by join(), in the caller's thread
             self.error = exc
         self.cpu_s, self.wall_s = time.thread_time() - cpu0, time.perf_counter() - wall0
         return self
 
+    def integrate(self):
+        """The replay's integration, once prepared (a kernel call, which releases the GIL)."""
+        cpu0, wall0 = time.thread_time(), time.perf_counter()
+        if self.error is None:
+            try:
+                self.x = self._integrate()
+                self.events, self.prm = self._plant.events, self._plant.prm
+            except BaseException as exc:     # reported by join(), in the caller's thread
+                self.error = exc
+        self.cpu_s += time.thread_time() - cpu0
+        self.wall_s += time.perf_counter() - wall0
+        return self
+
+    def run(self):
+        return self.prepare().integrate()
+
     def start(self):
+        """Prepare here, integrate in a thread beside the caller."""
         import threading
 
-        self._thread = threading.Thread(target=self.run, name="hcm-replay-twin", daemon=True)
+        self.prepare()
+        self._thread = threading.Thread(target=self.integrate, name="hcm-replay-twin", daemon=True)
         self._thread.start()
         return self
 

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from plant_models import dirk, lumped, signals, stepper
+from plant_models import dirk, jit, lumped, signals, stepper
 from plant_models.chamber import RATES, ChamberParams, Environment
 from plant_models.constants import R_AIR
 from plant_models.errors import ModelConfigError, PlantNumericalError, UnstableStepError
@@ -486,6 +486,12 @@ class GripperPlant:
         """A whole run of the commands ``[(t, input, value), ...]`` (t ascending, >= the plant's time) in one kernel
         call, the state interpolated at each time of ``t_out`` (ascending; the last one ends the run): an array of
         shape (len(t_out), N_STATE). The adaptive method only (esdirk3: dense output); events are recorded."""
+        return self.prepare_replay(commands, t_out)()
+
+    def prepare_replay(self, commands, t_out):
+        """:meth:`replay` in two parts: everything but the integration now (the commands, the scratch, the kernel's
+        compiled code loaded), and a callable returned that integrates and returns the states. Called in another
+        thread, that callable holds the GIL only to pass the kernel its arguments and to take the events after it."""
         if self.numerics.method != "esdirk3":
             raise ModelConfigError(f"replay needs numerics.method = 'esdirk3', not {self.numerics.method!r}")
         for t, name, value in commands:
@@ -499,19 +505,23 @@ class GripperPlant:
         ev = np.zeros((max(EVENT_CAPACITY, 8 * len(commands) + 64), 3))
         n_ev = np.zeros(1, dtype=np.int64)
         A, b, bhat, c = self._tab
-        status = stepper.replay(self.time, t_end, self.x, self._y_open, self._e_coil, self._H_t, self._H_u,
-                                self._H_n, self._VP, self._tau, self._motor, self._env2, self.prm, A, b, bhat, c, ctl,
-                                self._atol, t_out, x_out, ev, n_ev, self._kstats, self._h, seg, buf, pts,
-                                self._k_out)
-        if status == stepper.FAIL_CAPACITY:
-            raise AssertionError("the replay's scratch is sized from the histories and the PWM edges")
-        self._take_events(ev[:n_ev[0]])
-        self._look[dirk.L_VALID] = 0.0          # x is the end of a step
-        if status != dirk.OK:
-            raise PlantNumericalError(self._failure(status, self.time, t_end))
-        self.time = t_end
-        self._values = None
-        return x_out
+        integrate = jit.bind(stepper.replay, self.time, t_end, self.x, self._y_open, self._e_coil, self._H_t,
+                             self._H_u, self._H_n, self._VP, self._tau, self._motor, self._env2, self.prm, A, b, bhat,
+                             c, ctl, self._atol, t_out, x_out, ev, n_ev, self._kstats, self._h, seg, buf, pts,
+                             self._k_out)
+
+        def finish():
+            status = integrate()
+            if status == stepper.FAIL_CAPACITY:
+                raise AssertionError("the replay's scratch is sized from the histories and the PWM edges")
+            self._take_events(ev[:n_ev[0]])
+            self._look[dirk.L_VALID] = 0.0          # x is the end of a step
+            if status != dirk.OK:
+                raise PlantNumericalError(self._failure(status, self.time, t_end))
+            self.time = t_end
+            self._values = None
+            return x_out
+        return finish
 
     def _failure(self, status, t0, t1):
         what = {dirk.FAIL_STEP: "no step converged down to the smallest allowed",

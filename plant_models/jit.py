@@ -399,10 +399,27 @@ class Kernel:
                 return entry(args)
             except native.Mismatch:
                 pass
+        entry = self._entry(args)
+        if entry is None:
+            return self._by_numba(*args)
+        self._last = entry
+        return entry(args)
+
+    def bind(self, *args):
+        """A callable that runs this kernel on ``args`` later, its compiled code found (and loaded) now: a thread
+        given it runs the kernel taking the GIL only to pass the arguments, with no loading to do (Python, which
+        holds the GIL while the thread that called ``bind`` goes on)."""
+        entry = self._entry(args) if ROUTE == "native" else None
+        if entry is None:
+            return functools.partial(self._by_numba, *args)
+        return functools.partial(entry, args)
+
+    def _entry(self, args):
+        """The native entry of ``args``' signature, loaded on first use; None where numba's route runs it."""
         try:
             codes = native.signature(args)
         except native.Fallback:
-            return self._by_numba(*args)
+            return None
         if codes not in self._entries:
             try:
                 self._entries[codes] = None if _NATIVE_FAILED else _library().entry(self, codes)
@@ -411,13 +428,9 @@ class Kernel:
             except (ImportError, OSError, RuntimeError) as exc:     # this platform's llvmlite or numba layout
                 _NATIVE_FAILED.append(str(exc))          # numba's route for the rest of the process
                 _say_once("native", f"hcm: the compiled kernels cannot be loaded without numba here ({exc}); numba "
-                                    "runs them (correct, about 0.9 s more per process)", stacklevel=2)
+                                    "runs them (correct, about 0.9 s more per process)", stacklevel=3)
                 self._entries[codes] = None
-        entry = self._entries[codes]
-        if entry is None:
-            return self._by_numba(*args)
-        self._last = entry
-        return entry(args)
+        return self._entries[codes]
 
     def _by_numba(self, *args, **kwargs):
         """numba's dispatcher; where numba does not import, the Python function (said once)."""
@@ -440,6 +453,11 @@ def _kernel_named(module, name):
     import importlib
 
     return getattr(importlib.import_module(module), name)
+
+
+def bind(fn, *args):
+    """``fn`` (a kernel, or on the reference path the plain function) bound to ``args``: see :meth:`Kernel.bind`."""
+    return fn.bind(*args) if isinstance(fn, Kernel) else functools.partial(fn, *args)
 
 
 def kernel(fn=None, *, inline=False):

@@ -80,9 +80,9 @@ def test_the_twin_started_beside_the_run_is_the_one_used(demo, monkeypatch):
     # second time after the run, serially, and the estimate would cost the run a whole replay.
     from cosim import error_estimate as ee
 
-    runs = []
-    run = ee.ReplayTwin.run
-    monkeypatch.setattr(ee.ReplayTwin, "run", lambda self: runs.append(self) or run(self))
+    runs = []                                   # every replay is prepared once, started beside the run or not
+    prepare = ee.ReplayTwin.prepare
+    monkeypatch.setattr(ee.ReplayTwin, "prepare", lambda self: runs.append(self) or prepare(self))
     result = run_scene(demo, progress=False)
     assert len(runs) == 1
     assert runs[0].times.tolist() == result.time.tolist()

@@ -86,6 +86,23 @@ def test_each_signature_gets_its_own_entry():
     assert ("float64:1", "float64:1", "i", "f") in codes and ("float64:1", "float64:1", "i", "i") in codes
 
 
+def test_a_bound_call_has_its_entry_loaded_before_it_runs_in_another_thread():
+    # Kernel.bind finds (and loads) the compiled entry in the caller's thread, so the thread that runs it later only
+    # passes the arguments: the error twin does this beside the master (cosim/error_estimate.py)
+    times, values = _history()
+    codes = ("float64:1", "float64:1", "i", "f")
+    valve.command_at._entries.pop(codes, None)                # as if no call had loaded it yet (a cache)
+    valve.command_at._last = None
+    bound = valve.command_at.bind(times, values, 4, 0.3)
+    assert valve.command_at._entries.get(codes) is not None
+    got = []
+    worker = threading.Thread(target=lambda: got.append(bound()))
+    worker.start()
+    worker.join()
+    assert got == [valve.command_at.py_func(times, values, 4, 0.3)]
+    assert jit.bind(valve.command_at.py_func, times, values, 4, 0.3)() == got[0]     # the reference path's bind
+
+
 def test_threads_calling_one_kernel_keep_their_own_arguments_and_results():
     # ctypes releases the GIL during the call, so each thread has its own argument and result buffers
     times, values = _history()
