@@ -6,10 +6,10 @@
   (``schedule_twin``) runs in a thread beside the run, started once the run's own plant is built (building a plant
   is Python, which holds the GIL: two built at once only take turns), so that the user waits for it only as long as
   it outlasts the run. Its own plant is built and its kernel loaded in the caller's thread before that thread
-  starts: Python in the thread would trade the GIL with the run's master at the interpreter's switch interval (5 ms),
-  which cost the demo's first run 2-8 ms. The commands are the run's own (the schedule's or the firmware's), so the twin measures the
-  plant's integration error, not the closed loop's (the firmware's sampling is part of the model,
-  docs/numerics.md). With an error roughly proportional to the tolerance, the run's error is the difference times
+  starts: Python in the thread would trade the GIL with the run's master at the interpreter's switch interval
+  (5 ms). The commands are the run's own (the schedule's or the firmware's), so the twin measures the plant's
+  integration error, not the closed loop's (the firmware's sampling is part of the model, docs/numerics.md). With
+  an error roughly proportional to the tolerance, the run's error is the difference times
   ``TIGHTENING / (TIGHTENING - 1)``.
 * pymunk fingers: the scene again over a window from its start, at half the coupling step and half the pymunk step
   (operator splitting and pymunk's integrator are first order: Richardson factor 2). The window is as long as the
