@@ -28,6 +28,7 @@ import numpy as np
 from plant_models import lumped
 from plant_models.constants import GRAVITY
 from plant_models.errors import ModelConfigError
+from plant_models.reference import StaticReference
 from plant_models.ribbon import CLAMPED_MODE_FACTORS, RibbonParams
 
 # tan(x) = x: the antisymmetric clamped buckling mode has phi2 = 1 - 2x/L - cos(2 N x / L) + sin(2 N x / L) / N.
@@ -176,8 +177,6 @@ class RomFinger:
 
     def reference(self, params):
         """The static reference (plant_models.reference.StaticReference) of this finger in the plant ``params``."""
-        from plant_models.reference import StaticReference
-
         F_fold, q1_fold = self.fold()
         return StaticReference.build(params, self.gap, self.q1_open, q1_fold, F_fold, self.contact_gap)
 
