@@ -136,10 +136,12 @@ def _extract(path, into):
 
 def _complete(folder):
     """Whether ``folder`` holds every member its record lists, each at its size."""
+    from plant_models.native import read_record
+
+    record = read_record(folder / RECORD, "members")
     try:
-        members = json.loads((folder / RECORD).read_text())["members"]
-        return all(os.stat(folder / name).st_size == size for name, size in members)
-    except (OSError, ValueError, KeyError, TypeError):
+        return record is not None and all(os.stat(folder / name).st_size == size for name, size in record["members"])
+    except (OSError, ValueError, TypeError):        # a member gone, or a record of another form
         return False
 
 
