@@ -105,8 +105,10 @@ class RomFinger:
 
     # ---- geometry --------------------------------------------------------------------------------------------
     def gap(self, w):
-        """Pad-to-pad gap between the mirrored fingers at their middles, m (unclipped: overlaps are negative)."""
-        return lumped.gap(w, self._prm)
+        """Pad-to-pad gap between the mirrored fingers at their middles, m (unclipped: overlaps are negative). The
+        kernel's Python function: one line of arithmetic, which the static reference calls three times, costs less
+        than loading its compiled code (about a millisecond of a fresh process's first run)."""
+        return float(lumped.gap.py_func(w, self._prm))
 
     def w_at_gap(self, g):
         """Middle deflection at which the gap is g, m."""

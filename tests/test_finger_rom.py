@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from plant_models import jit, lumped
 from plant_models.finger_rom import FingerParams, RomFinger
+from plant_models.gripper import GripperParams
 from plant_models.ribbon import RIBBON_MOTOR, RIBBON_PNEUMATIC, energy_barrier, open_deflection, snap_force
 
 
@@ -93,3 +95,22 @@ def test_modal_constants_match_closed_forms():
     assert f.b[0] == pytest.approx(math.pi ** 2 / (2 * L), rel=1e-6)
     assert f.M[0] == pytest.approx(3 / 8 * r.rho * r.area * L, rel=1e-6)
     assert f.phiF[0] == pytest.approx(1.0, abs=1e-3)
+
+
+@pytest.mark.skipif(jit.KERNEL != "compiled", reason="the plain-Python path has no compiled kernels")
+def test_the_static_reference_runs_no_compiled_kernel(monkeypatch):
+    # Its three gaps are one line of arithmetic each: loading the gap kernel's compiled code for them took about a
+    # millisecond of every fresh process's first run (docs/numerics.md, "Speed"). The values are the kernel's.
+    called = []
+    original = jit.Kernel.__call__
+
+    def recording(kernel, *args, **kwargs):
+        called.append(kernel.qualified_name)
+        return original(kernel, *args, **kwargs)
+    finger = RomFinger(FingerParams())
+    monkeypatch.setattr(jit.Kernel, "__call__", recording)
+    ref = finger.reference(GripperParams())
+    monkeypatch.undo()
+    assert called == []
+    assert ref.gap_open == lumped.gap(finger.q1_open, finger._prm)
+    assert ref.gap_leave == pytest.approx(lumped.gap(ref.w_leave, finger._prm), rel=1e-15)
