@@ -79,8 +79,7 @@ def bare_fmu(fmu, h, stop):
             s.doStep(t, h)
             rows.append(s.getReal(reals) + s.getBoolean(booleans))
         s.terminate()
-        s.freeInstance()
-        s.freeLibrary()
+        s.freeInstance()                  # fmpy's freeInstance also unloads the library
     return rows
 
 

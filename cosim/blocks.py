@@ -372,7 +372,10 @@ class FmuBlock(Block):
                 except (InterfaceError, NumericalError):   # _call noted the status; free as far as it allows
                     pass
             if self._worst < 4:
-                self._fmu.freeInstance()
+                # fmi2FreeInstance alone, then the library released once: fmpy's freeInstance() unloads the library
+                # itself (0.3.x), and a second dlclose took another instance's reference with it, so that instance's
+                # next call ran in unmapped memory (two instances of one FMU whose binary can be unloaded)
+                self._fmu.fmi2FreeInstance(self._fmu.component)
                 self._fmu.freeLibrary()
             self._fmu = None
         if self._unzipdir:

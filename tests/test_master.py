@@ -242,6 +242,52 @@ def test_gauss_seidel_order_follows_the_connections(oscillator_fmu):
         Master(d, MasterSettings(step=1e-3, stop_time=0.1, gauss_seidel_order=("ctrl", "osc")))
 
 
+def test_an_fmu_blocks_library_is_released_once(oscillator_fmu, monkeypatch):
+    # The library an instance was loaded with is released once at terminate (fmpy's freeInstance() releases it
+    # too: a second release took another instance's reference with it, below)
+    import fmpy.fmi1
+
+    released = []
+    free_library = fmpy.fmi1.freeLibrary
+    monkeypatch.setattr(fmpy.fmi1, "freeLibrary", lambda handle: released.append(handle) or free_library(handle))
+    master = Master(feedback_diagram(oscillator_fmu), MasterSettings(step=1e-3, stop_time=0.01))
+    master.initialize()
+    handle = master.diagram.blocks["osc"]._fmu.dll._handle
+    master.terminate()
+    assert released == [handle]
+
+
+TWO_INSTANCES_AFTER_ANOTHER_PYTHONFMU = """
+import sys
+from cosim.master import Master, MasterSettings
+sys.path.insert(0, sys.argv[3])
+from test_master import feedback_diagram
+
+first = Master(feedback_diagram(sys.argv[1]), MasterSettings(step=1e-3, stop_time=0.01, order="jacobi"))
+first.run()        # this pythonfmu binary, loaded first, stays (its unique symbols); the next ones can be unloaded
+a, b = (Master(feedback_diagram(sys.argv[2]), MasterSettings(step=1e-3, stop_time=0.01)) for _ in range(2))
+a.initialize(), b.initialize()
+a.advance(1e-3), b.advance(1e-3)
+a.terminate(), b.terminate()
+print("terminated")
+"""
+
+
+def test_two_instances_of_an_unloadable_fmu_terminate_one_after_the_other(oscillator_fmu, raw_oscillator_fmu):
+    # The suite found it by its order: after a CAN scene had loaded GripperPlant.fmu, the oscillator's binary was a
+    # later pythonfmu copy, which glibc unloads; the first instance's terminate released the library twice and the
+    # second's fmi2Terminate ran in unmapped memory (SIGSEGV). Any FMU whose binary unloads would do the same.
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    here = Path(__file__).resolve().parent
+    done = subprocess.run([sys.executable, "-X", "faulthandler", "-c", TWO_INSTANCES_AFTER_ANOTHER_PYTHONFMU,
+                           str(raw_oscillator_fmu), str(oscillator_fmu), str(here)],
+                          capture_output=True, text=True, cwd=str(here.parent), timeout=300)
+    assert done.returncode == 0 and done.stdout.strip() == "terminated", done.stderr[-2000:]
+
+
 def test_rollback_then_smaller_step_equals_the_smaller_step_taken_once(oscillator_fmu):
     settings = MasterSettings(step=1e-3, stop_time=1.0, record=("osc.position",))
     a = Master(feedback_diagram(oscillator_fmu), settings)
