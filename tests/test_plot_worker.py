@@ -111,20 +111,26 @@ IMPORT = textwrap.dedent("""
         warnings.simplefilter("always")
         RunFigure, plot_run, save, warm_up = _import_plot()
         warm_up()
-    print(type(sys.modules.get("mpl_toolkits.mplot3d")).__name__, len(caught))
+    from matplotlib.lines import Line2D
+    line = Line2D([0.0], [0.0])
+    line.set(color="red", linewidth=2.0)             # set() works as ever; it only has no generated docs
+    assert line.get_color() == "red" and line.get_linewidth() == 2.0
+    undocumented = Line2D.set.__doc__ is None and "__signature__" not in vars(Line2D.set)
+    print(type(sys.modules.get("mpl_toolkits.mplot3d")).__name__, len(caught), undocumented)
 """)
 
 
 def test_the_child_imports_matplotlib_without_its_3d_axes_unless_matplotlib_needs_them(tmp_path):
     # the plot child skips mpl_toolkits.mplot3d (a tenth of its import; the run plot has no 3D axes) and silences
-    # matplotlib's warning that 3D is unavailable; a matplotlib that needs it gets it. The child's PNG is the
-    # parent's (which imports matplotlib whole), byte for byte.
+    # matplotlib's warning that 3D is unavailable; a matplotlib that needs it gets it. It skips the generated
+    # signature and docstring of every Artist's set() (a third of its import), and set() still works. The child's
+    # PNG is the parent's (which imports matplotlib whole), byte for byte.
     def run(mode):
         r = subprocess.run([sys.executable, "-c", IMPORT, mode], capture_output=True, text=True, timeout=120)
         assert r.returncode == 0, r.stderr
         return r.stdout.split()
-    assert run("plain") == ["NoneType", "0"]
-    assert run("needs-3d") == ["module", "0"]
+    assert run("plain") == ["NoneType", "0", "True"]
+    assert run("needs-3d") == ["module", "0", "True"]
     assert _draw(tmp_path, "single") == ["True", "False"]
     child = (tmp_path / "plot.png").read_bytes()
     assert _draw(tmp_path, "thread") == ["False", "True"]
