@@ -257,15 +257,22 @@ def test_an_fmu_blocks_library_is_released_once(oscillator_fmu, monkeypatch):
     assert released == [handle]
 
 
-TWO_INSTANCES_AFTER_ANOTHER_PYTHONFMU = """
+TWO_INSTANCES_AFTER_THE_PLANT_FMU = """
 import sys
-from cosim.master import Master, MasterSettings
-sys.path.insert(0, sys.argv[3])
+from cosim.blocks import FmuBlock
+from cosim.fmu import cached_fmu
+from cosim.master import Diagram, Master, MasterSettings
+sys.path.insert(0, sys.argv[2])
 from test_master import feedback_diagram
 
-first = Master(feedback_diagram(sys.argv[1]), MasterSettings(step=1e-3, stop_time=0.01, order="jacobi"))
-first.run()        # this pythonfmu binary, loaded first, stays (its unique symbols); the next ones can be unloaded
-a, b = (Master(feedback_diagram(sys.argv[2]), MasterSettings(step=1e-3, stop_time=0.01)) for _ in range(2))
+plant = Diagram()
+plant.add(FmuBlock("plant", cached_fmu()))
+for name in ("inlet_valve_cmd", "exhaust_valve_cmd", "release_inlet_valve_cmd", "release_exhaust_valve_cmd"):
+    plant.fix(f"plant.{name}", 0.0)
+plant.fix("plant.supply_on", 1.0)
+Master(plant, MasterSettings(step=5e-4, stop_time=2e-3)).run()
+# GripperPlant.fmu's pythonfmu binary, loaded first, stays (its unique symbols); the oscillator's can be unloaded
+a, b = (Master(feedback_diagram(sys.argv[1]), MasterSettings(step=1e-3, stop_time=0.01)) for _ in range(2))
 a.initialize(), b.initialize()
 a.advance(1e-3), b.advance(1e-3)
 a.terminate(), b.terminate()
@@ -273,17 +280,19 @@ print("terminated")
 """
 
 
-def test_two_instances_of_an_unloadable_fmu_terminate_one_after_the_other(oscillator_fmu, raw_oscillator_fmu):
+def test_two_instances_of_an_unloadable_fmu_terminate_one_after_the_other(oscillator_fmu):
     # The suite found it by its order: after a CAN scene had loaded GripperPlant.fmu, the oscillator's binary was a
     # later pythonfmu copy, which glibc unloads; the first instance's terminate released the library twice and the
-    # second's fmi2Terminate ran in unmapped memory (SIGSEGV). Any FMU whose binary unloads would do the same.
+    # second's fmi2Terminate ran in unmapped memory (SIGSEGV). Any FMU whose binary unloads would do the same. (With
+    # the oscillator's binary loaded first, its exit would meet pythonfmu's double destruction, which only
+    # GripperPlant's slave works around: docs/fmu.md.)
     import subprocess
     import sys
     from pathlib import Path
 
     here = Path(__file__).resolve().parent
-    done = subprocess.run([sys.executable, "-X", "faulthandler", "-c", TWO_INSTANCES_AFTER_ANOTHER_PYTHONFMU,
-                           str(raw_oscillator_fmu), str(oscillator_fmu), str(here)],
+    done = subprocess.run([sys.executable, "-X", "faulthandler", "-c", TWO_INSTANCES_AFTER_THE_PLANT_FMU,
+                           str(oscillator_fmu), str(here)],
                           capture_output=True, text=True, cwd=str(here.parent), timeout=300)
     assert done.returncode == 0 and done.stdout.strip() == "terminated", done.stderr[-2000:]
 
