@@ -23,9 +23,10 @@ LONGEST_FIRST = ("hil_tests/test_pymunk_scenes.py", "tests/test_fmu.py", "tests/
                  "tests/test_plot_worker.py", "hil_tests/test_verify_cli.py", "tests/test_native.py",
                  "tests/test_payload.py", "tests/test_timing.py")
 """The modules that take longest (20-40, 21, 18, 14, 14, then 6-8 s each of a suite of about 190 s on two workers),
-in that order: pyproject's addopts hand modules to the workers in the order of the items (``--no-loadscope-reorder``), and
-with the longest first the two workers finish together instead of one waiting for the other's last long module
-(8 s of a 100 s suite when xdist ordered the modules by their number of tests)."""
+in that order: pyproject's addopts hand modules to the workers in the order of the items
+(``--no-loadscope-reorder``), and with the longest first the two workers finish together instead of one waiting for
+the other's last long module (8 s of a 100 s suite when xdist ordered the modules by their number of tests). A
+module renamed and not renamed here only falls back to its place in the collection."""
 
 
 def pytest_collection_modifyitems(items):
