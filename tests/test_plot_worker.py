@@ -115,8 +115,11 @@ IMPORT = textwrap.dedent("""
     line = Line2D([0.0], [0.0])
     line.set(color="red", linewidth=2.0)             # set() works as ever; it only has no generated docs
     assert line.get_color() == "red" and line.get_linewidth() == 2.0
+    import matplotlib
+    from cosim.plot_worker import SET_DOCS_SKIPPED_UP_TO
     undocumented = Line2D.set.__doc__ is None and "__signature__" not in vars(Line2D.set)
-    print(type(sys.modules.get("mpl_toolkits.mplot3d")).__name__, len(caught), undocumented)
+    expected = tuple(matplotlib.__version_info__[:2]) <= SET_DOCS_SKIPPED_UP_TO    # a newer one is left as it is
+    print(type(sys.modules.get("mpl_toolkits.mplot3d")).__name__, len(caught), undocumented == expected)
 """)
 
 
