@@ -11,6 +11,7 @@ child forever, or its heap is left half-updated. So the worker forks only while 
 threaded process (a rig service, a test runner's timeout thread, numba's pool) the plot is drawn in the parent.
 """
 
+import contextlib
 import gc
 import os
 import pickle
@@ -63,6 +64,22 @@ class PlotWorker:
         if self.pid is not None:
             self._send(Layout(tuple(signals), tuple(span)))
 
+    @contextlib.contextmanager
+    def paused(self):
+        """The child stopped (SIGSTOP) while the ``with`` block runs, and continued after it, however it ends.
+
+        ``hcm run`` simulates in here when the error estimate's twin runs beside the run (``cosim.run.twin_beside``):
+        the two then have the two cores to themselves instead of sharing them with matplotlib's import (the demo's
+        simulation plus estimate 20.1 ms against 26.7 ms, medians of 11 alternating runs; the whole run, which ends
+        with the plot, 16 ms longer). Messages sent meanwhile wait in the pipe, so the job is sent after the block
+        (``start_drawing``), once the child reads again. A stopped child can still be killed (``cancel``)."""
+        stopped = self._signal(signal.SIGSTOP)
+        try:
+            yield self
+        finally:
+            if stopped:
+                self._signal(signal.SIGCONT)
+
     def draw(self, path, result):
         """plot.png of ``result`` at ``path``: by the child if it is there and succeeds, else here."""
         self.start_drawing(path, result)
@@ -87,12 +104,19 @@ class PlotWorker:
         """No plot after all (the run failed, or its command line did not parse): the child is stopped at once (it
         has written nothing: it draws only once a job arrives)."""
         if self.pid is not None:
-            try:
-                os.kill(self.pid, signal.SIGKILL)
-            except OSError:
-                pass
+            self._signal(signal.SIGKILL)
             self._close()
             self._wait()
+
+    def _signal(self, signum):
+        """Send ``signum`` to the child; whether it was there to get it."""
+        if self.pid is None:
+            return False
+        try:
+            os.kill(self.pid, signum)
+        except OSError:
+            return False
+        return True
 
     def _send(self, message):
         """One message to the child: its length (8 bytes) and its pickle."""

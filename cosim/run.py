@@ -97,7 +97,7 @@ def run_scene(scene, progress=None, recorder=None, estimate_later=False):
     can_log = None if log_dir is None else f"{log_dir.name}/{scene.can.log}"
     then = "then the error estimate" if scene.error_estimate else ""
     twin = None
-    if scene.error_estimate and scene.finger == "rom" and scene.can is None:
+    if twin_beside(scene):
         from cosim.error_estimate import schedule_twin
         twin = schedule_twin(scene)            # beside the run: its commands are the schedule's
     t, columns, wall, cpu, stats, can_summary, plot = _simulate(scene, scene.numerics, mode, "run", can_log,
@@ -117,6 +117,23 @@ def run_scene(scene, progress=None, recorder=None, estimate_later=False):
     streamed = recorder is not None and recorder.path is not None
     pending_csv = recorder.write_held if streamed and getattr(recorder, "held", False) else None
     return RunResult(t, columns, summary, scene, can_log, log_dir, plot, streamed, pending, pending_csv=pending_csv)
+
+
+def load_code(scene):
+    """Load the compiled kernels a run of ``scene`` calls in process, and its error estimate's twin beside it,
+    without running them (``GripperPlant.load_code``): ``hcm run`` does it as it imports its modules, in its start-up
+    (``startup_s``), while the plot worker imports matplotlib beside it. A scene whose plant runs no such kernel (the
+    pymunk fingers, an FMU, the scipy baseline) loads nothing here."""
+    if scene.plant == "fmu" or scene.finger != "rom" or hasattr(scene.numerics, "build_plant"):
+        return
+    build_plant(scene, scene.numerics).load_code(replay=twin_beside(scene))
+
+
+def twin_beside(scene):
+    """Whether ``run_scene`` integrates the error estimate's twin in a thread beside the run: a schedule-driven
+    reduced-order scene with the estimate on (its commands are known before the run). The run and its twin then
+    keep both cores busy."""
+    return bool(scene.error_estimate) and scene.finger == "rom" and scene.can is None
 
 
 def can_cycles(scene, t, columns):
@@ -144,16 +161,19 @@ def estimate_error(scene, t, columns, summary, mode=None, twin=None):
         raise NumericalError(f"{scene.path}: the error estimate's twin run failed: {exc}") from exc
 
 
-def _simulate(scene, numerics, progress, label, can_log=None, recorder=None, then="", plant_built=None):
+def _simulate(scene, numerics, progress, label, can_log=None, recorder=None, then="", start_beside=None):
     """One pass of the scene with the given numerics:
     (time, columns, wall s, cpu s, plant statistics, can summary, plot series or None).
 
     A scene with [can] gets the firmware, bench and bus blocks (cosim.can_scene) driving the plant's valves;
     otherwise the [[commands]] schedule drives them. ``can_log``: path of the CAN log to write. ``progress``: None,
-    or the progress mode ("bar", "lines"). ``recorder``: where the rows go (default: memory). ``plant_built()``:
-    called once the plant block is built (run_scene starts the error estimate's twin then).
+    or the progress mode ("bar", "lines"). ``recorder``: where the rows go (default: memory). ``start_beside()``:
+    called first, inside the pass's time (run_scene starts the error estimate's twin there: its preparation is Python
+    and holds the GIL, its integration does not, and runs on the second core while this builds the run's plant).
     """
     wall0, cpu0 = time.perf_counter(), time.process_time()      # the blocks' building (an FMU's, numba's) included
+    if start_beside is not None:
+        start_beside()
     diagram = Diagram()
     workdirs = []            # a folder to build the FMU in, made only when the cache cannot serve it
 
@@ -161,8 +181,6 @@ def _simulate(scene, numerics, progress, label, can_log=None, recorder=None, the
         workdirs.append(tempfile.TemporaryDirectory(prefix="hcm-fmu-"))
         return workdirs[-1].name
     plant = diagram.add(build_plant_block(scene, numerics, workdir))
-    if plant_built is not None:
-        plant_built()
     can_blocks, order = None, None
     if scene.can is not None:
         from cosim.can_scene import CanBlocks

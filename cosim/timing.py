@@ -1,7 +1,8 @@
 """The whole run's clock: what a user waits for, from the process's start to the last output written.
 
-``summary.run`` (``hcm run``): ``startup_s`` (the interpreter, imports, the scene, up to the simulation's start),
-``simulate_s`` (the master's run, the plant's kernels loaded on their first call included), ``error_estimate_s``
+``summary.run`` (``hcm run``): ``startup_s`` (the interpreter, imports, the scene and the compiled kernels its
+reduced-order plant and error estimate call, ``cosim.run.load_code``, up to the simulation's start), ``simulate_s``
+(building the blocks and the master's run; a kernel not loaded before, on its first call), ``error_estimate_s``
 (the error estimate's time after the run; a reduced-order scene's is made while the plot worker draws),
 ``output_s`` (time series, plot, logs; not the estimate, and not summary.json itself, written last),
 ``wall_time_s`` (all of it), ``real_time_factor = sim_time_s / wall_time_s``.

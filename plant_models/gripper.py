@@ -361,15 +361,10 @@ class GripperPlant:
         outs = np.empty((n, len(self._k_out)))
         table = np.empty((n, len(names)))
         ev = np.zeros((EVENT_CAPACITY + 8 * n, 3))
-        A, b, bhat, c = self._tab
         done = 0
         while done < n:
-            seg, buf, pts = self._scratch
             n_ev = np.zeros(1, dtype=np.int64)
-            status, k = stepper.plant_steps(t_starts[done:], hs[done:], self.x, self._y_open, self._e_coil, self._H_t,
-                                            self._H_u, self._H_n, self._VP, self._tau, self._motor, self._env2,
-                                            self.prm, A, b, bhat, c, self._ctl, self._atol, ev, n_ev, self._kstats,
-                                            self._h, self._look, seg, buf, pts, self._k_out, outs[done:])
+            status, k = stepper.plant_steps(*self._steps_args(t_starts[done:], hs[done:], ev, n_ev, outs[done:]))
             if k:                                    # a call that failed on its first step took none
                 ends = t_starts[done:done + k] + hs[done:done + k]
                 self._table_from(outs[done:done + k], ends, ev[:n_ev[0]].tolist(), names, table[done:done + k])
@@ -386,6 +381,27 @@ class GripperPlant:
         self._check(self.time, self.x)
         self._values = None
         return table
+
+    def _steps_args(self, t_starts, hs, ev, n_ev, outs):
+        """``stepper.plant_steps``' arguments: the steps, the plant's arrays, the event log and the output rows."""
+        seg, buf, pts = self._scratch
+        A, b, bhat, c = self._tab
+        return (t_starts, hs, self.x, self._y_open, self._e_coil, self._H_t, self._H_u, self._H_n, self._VP,
+                self._tau, self._motor, self._env2, self.prm, A, b, bhat, c, self._ctl, self._atol, ev, n_ev,
+                self._kstats, self._h, self._look, seg, buf, pts, self._k_out, outs)
+
+    def load_code(self, replay=False):
+        """Load the compiled code :meth:`do_steps` (and, with ``replay``, :meth:`prepare_replay`) runs, without
+        running it (``jit.bind``: arguments of the types those calls pass): for a caller that times its simulation
+        and counts loading code, as importing modules, before it. Nothing to load on the Python paths."""
+        if not self.can_step_many:
+            return
+        one, t_out = np.ones(1), np.ones(2)
+        ev, n_ev = np.zeros((1, 3)), np.zeros(1, dtype=np.int64)
+        jit.bind(stepper.plant_steps, *self._steps_args(one, one, ev, n_ev, np.empty((1, len(self._k_out)))))
+        if replay:
+            jit.bind(stepper.replay, *self._replay_args(0.0, self._ctl, t_out, np.empty((2, lumped.N_STATE)), ev, n_ev,
+                                                        self._scratch))
 
     def _table_from(self, outs, ends, events, names, table):
         """get_outputs(names) rows into ``table`` from the kernel's output rows at the step ends, the events taken in
@@ -504,11 +520,7 @@ class GripperPlant:
         ctl[dirk.K_DENSE] = 1.0
         ev = np.zeros((max(EVENT_CAPACITY, 8 * len(commands) + 64), 3))
         n_ev = np.zeros(1, dtype=np.int64)
-        A, b, bhat, c = self._tab
-        integrate = jit.bind(stepper.replay, self.time, t_end, self.x, self._y_open, self._e_coil, self._H_t,
-                             self._H_u, self._H_n, self._VP, self._tau, self._motor, self._env2, self.prm, A, b, bhat,
-                             c, ctl, self._atol, t_out, x_out, ev, n_ev, self._kstats, self._h, seg, buf, pts,
-                             self._k_out)
+        integrate = jit.bind(stepper.replay, *self._replay_args(t_end, ctl, t_out, x_out, ev, n_ev, (seg, buf, pts)))
 
         def finish():
             status = integrate()
@@ -522,6 +534,14 @@ class GripperPlant:
             self._values = None
             return x_out
         return finish
+
+    def _replay_args(self, t_end, ctl, t_out, x_out, ev, n_ev, scratch):
+        """``stepper.replay``'s arguments: from the plant's time to ``t_end`` with the control vector ``ctl``, the
+        states at ``t_out`` into ``x_out``, the event log, the segment scratch (seg, buf, pts)."""
+        A, b, bhat, c = self._tab
+        return (self.time, t_end, self.x, self._y_open, self._e_coil, self._H_t, self._H_u, self._H_n, self._VP,
+                self._tau, self._motor, self._env2, self.prm, A, b, bhat, c, ctl, self._atol, t_out, x_out, ev, n_ev,
+                self._kstats, self._h, *scratch, self._k_out)
 
     def _failure(self, status, t0, t1):
         what = {dirk.FAIL_STEP: "no step converged down to the smallest allowed",

@@ -138,3 +138,50 @@ def test_the_child_imports_matplotlib_without_its_3d_axes_unless_matplotlib_need
     child = (tmp_path / "plot.png").read_bytes()
     assert _draw(tmp_path, "thread") == ["False", "True"]
     assert (tmp_path / "plot.png").read_bytes() == child
+
+
+PAUSED = textwrap.dedent("""
+    import sys, time
+    import numpy as np
+    from cosim.plot_worker import PlotWorker, PlotJob
+
+    def state(pid, stopped):
+        # the child's state letter once it is (or is no longer) stopped: a signal lands when the child next runs
+        deadline = time.monotonic() + 10.0
+        while True:
+            with open(f"/proc/{pid}/stat") as f:
+                letter = f.read().rsplit(")", 1)[1].split()[0]
+            if (letter == "T") == stopped or time.monotonic() > deadline:
+                return letter
+            time.sleep(0.001)
+
+    worker = PlotWorker()
+    states = []
+    try:
+        with worker.paused():
+            states.append(state(worker.pid, True))
+            raise KeyError("the run failed")
+    except KeyError:
+        pass
+    states.append(state(worker.pid, False))
+    with worker.paused():
+        states.append(state(worker.pid, True))
+        worker.prepare(["finger_gap"], (0.0, 0.1))      # waits in the pipe while the child is stopped
+    states.append(state(worker.pid, False))
+    t = np.linspace(0.0, 0.1, 11)
+    worker.draw(sys.argv[1], PlotJob(t, {"finger_gap": ("m", 0.03 - 0.2 * t)},
+                                     {"scene": {"name": "probe"}, "snap": {"t_start_s": None}, "model": {}}))
+    print(" ".join(s if s == "T" else "running" for s in states), "cosim.plot" in sys.modules)
+""")
+
+
+def test_a_paused_child_is_stopped_in_the_block_continued_after_it_and_still_draws(tmp_path):
+    # hcm run simulates inside paused() when the error estimate's twin runs beside it: the child is stopped there
+    # (state T), continued however the block ends (an exception too), and draws the announced figure afterwards
+    path = tmp_path / "paused.png"
+    r = subprocess.run([sys.executable, "-c", PAUSED, str(path)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["T", "running", "T", "running", "False"]     # the child drew it
+    assert path.read_bytes()[:8] == PNG
+    assert _draw(tmp_path, "announced") == ["True", "False"]
+    assert (tmp_path / "plot.png").read_bytes() == path.read_bytes()    # the figure the unpaused child draws

@@ -35,3 +35,36 @@ def test_a_shell_that_execs_hcm_does_not_lend_it_its_own_start(tmp_path):
     cmd = f"sleep 6; exec {sys.executable} -m cosim.cli run {SNAP} --out {out} --no-plot"
     outer, run = _timed(["bash", "-c", cmd], out)
     assert outer > 6.0 and run["wall_time_s"] < outer - 5.0 and run["startup_s"] < 5.0
+
+
+LOADS = """
+import sys
+from plant_models import elf
+from cosim.run import load_code, run_scene
+from cosim.scene import load_scene
+
+loads = []
+place = elf.load
+elf.load = lambda *a, **k: loads.append(1) or place(*a, **k)
+scene = load_scene(sys.argv[1])
+load_code(scene)
+before = len(loads)
+if sys.argv[2] == "run":
+    run_scene(scene, progress=False)
+print(before, len(loads) - before)
+"""
+
+
+def test_hcm_runs_start_up_loads_the_compiled_kernels_the_simulation_then_calls(tmp_path):
+    # `hcm run` loads the kernels of the scene's plant and its estimate's twin in its start-up (cosim.run.load_code),
+    # so simulate_s times no loading: the run and the twin load none after it (the native route; a fresh interpreter)
+    def loads(scene, run=True):
+        env = {k: v for k, v in os.environ.items() if k != "HCM_KERNEL"}
+        r = subprocess.run([sys.executable, "-c", LOADS, str(scene), "run" if run else "load"], capture_output=True, text=True, timeout=300,
+                           cwd=str(ROOT), env=env)
+        assert r.returncode == 0, r.stderr
+        return [int(n) for n in r.stdout.split()]
+    loaded, during = loads(SNAP)
+    assert loaded == 3 and during == 0        # write_outputs, plant_steps and the replay: each one object
+    pymunk = ROOT / "scenes" / "pneumatic_pick_tape.toml"
+    assert loads(pymunk, run=False) == [0, 0]     # a pymunk scene: nothing of GripperPlant's is loaded for it

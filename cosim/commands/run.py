@@ -1,5 +1,6 @@
 """`hcm run SCENE --out DIR`: simulate a scene and write timeseries.csv, summary.json and plot.png."""
 
+import contextlib
 import sys
 
 VERB = "hcm run"
@@ -34,19 +35,23 @@ def main(args):
         from controller.outdir import claim
         from cosim.output import write_results
         from cosim.recorder import StreamingRecorder
-        from cosim.run import run_scene
+        from cosim.run import load_code, run_scene, twin_beside
         from cosim.scene import load_scene
         from cosim.summary import KEEP
 
         scene = load_scene(args.scene)
+        load_code(scene)                 # the compiled kernels, loaded in the start-up as modules are imported
         target = claim(args.out, VERB, "--out", inputs=[scene.path])
         with target.writing() as folder:
             announce = None if plotter is None else lambda names: plotter.prepare(names, (0.0, scene.duration))
             recorder = StreamingRecorder(folder / "timeseries.csv", keep=KEEP, label=f"--out {args.out}",
                                          on_columns=announce, hold_short=True)   # written while the plot draws
             simulate_from = time.perf_counter()
-            result = run_scene(scene, progress=False if args.no_progress else None, recorder=recorder,
-                               estimate_later=True)
+            # the run and its error estimate's twin have the two cores while they both compute (plot_worker)
+            pause = plotter is not None and twin_beside(scene)
+            with plotter.paused() if pause else contextlib.nullcontext():
+                result = run_scene(scene, progress=False if args.no_progress else None, recorder=recorder,
+                                   estimate_later=True)
             output_from = time.perf_counter()
             write_results(folder, result, plot=plotter if plotter is not None else False,
                           before_summary=lambda s: timing.finish(s, started, simulate_from, output_from,
