@@ -120,13 +120,14 @@ def run_scene(scene, progress=None, recorder=None, estimate_later=False):
 
 
 def load_code(scene):
-    """Load the compiled kernels a run of ``scene`` calls in process, and its error estimate's twin beside it,
-    without running them (``GripperPlant.load_code``): ``hcm run`` does it as it imports its modules, in its start-up
-    (``startup_s``), while the plot worker imports matplotlib beside it. A scene whose plant runs no such kernel (the
-    pymunk fingers, an FMU, the scipy baseline) loads nothing here."""
+    """Load the compiled kernels a run of ``scene`` calls in process, without running them
+    (``GripperPlant.load_code``): the plant's steps (a schedule's run takes many in one call, the master steps a CAN
+    scene's point by point) and, with the error estimate on, its twin's replay. ``hcm run`` does it as it imports its
+    modules, in its start-up (``startup_s``), while the plot worker imports matplotlib beside it. A scene whose plant
+    runs no such kernel (the pymunk fingers, an FMU, the scipy baseline) loads nothing here."""
     if scene.plant == "fmu" or scene.finger != "rom" or hasattr(scene.numerics, "build_plant"):
         return
-    build_plant(scene, scene.numerics).load_code(replay=twin_beside(scene))
+    build_plant(scene, scene.numerics).load_code(many=scene.can is None, replay=bool(scene.error_estimate))
 
 
 def twin_beside(scene):

@@ -364,7 +364,7 @@ class GripperPlant:
         done = 0
         while done < n:
             n_ev = np.zeros(1, dtype=np.int64)
-            status, k = stepper.plant_steps(*self._steps_args(t_starts[done:], hs[done:], ev, n_ev, outs[done:]))
+            status, k = stepper.plant_steps(*self._stepping_args(t_starts[done:], hs[done:], ev, n_ev), outs[done:])
             if k:                                    # a call that failed on its first step took none
                 ends = t_starts[done:done + k] + hs[done:done + k]
                 self._table_from(outs[done:done + k], ends, ev[:n_ev[0]].tolist(), names, table[done:done + k])
@@ -382,23 +382,28 @@ class GripperPlant:
         self._values = None
         return table
 
-    def _steps_args(self, t_starts, hs, ev, n_ev, outs):
-        """``stepper.plant_steps``' arguments: the steps, the plant's arrays, the event log and the output rows."""
+    def _stepping_args(self, first, second, ev, n_ev):
+        """The arguments ``stepper.plant_step`` takes (``first``, ``second``: t0, t1) and ``stepper.plant_steps``
+        takes before its output rows (the step starts and lengths): the plant's arrays and the event log."""
         seg, buf, pts = self._scratch
         A, b, bhat, c = self._tab
-        return (t_starts, hs, self.x, self._y_open, self._e_coil, self._H_t, self._H_u, self._H_n, self._VP,
+        return (first, second, self.x, self._y_open, self._e_coil, self._H_t, self._H_u, self._H_n, self._VP,
                 self._tau, self._motor, self._env2, self.prm, A, b, bhat, c, self._ctl, self._atol, ev, n_ev,
-                self._kstats, self._h, self._look, seg, buf, pts, self._k_out, outs)
+                self._kstats, self._h, self._look, seg, buf, pts, self._k_out)
 
-    def load_code(self, replay=False):
-        """Load the compiled code :meth:`do_steps` (and, with ``replay``, :meth:`prepare_replay`) runs, without
-        running it (``jit.bind``: arguments of the types those calls pass): for a caller that times its simulation
-        and counts loading code, as importing modules, before it. Nothing to load on the Python paths."""
+    def load_code(self, many=True, replay=False):
+        """Load the compiled code the plant's steps run, without running it (``jit.bind``: arguments of the types
+        those calls pass): :meth:`do_steps`' (``many``) or :meth:`do_step`'s, and with ``replay``
+        :meth:`prepare_replay`'s. For a caller that times its simulation and counts loading code, as importing
+        modules, before it. Nothing to load on the Python paths (rk4, scipy, ``HCM_KERNEL=python``)."""
         if not self.can_step_many:
             return
         one, t_out = np.ones(1), np.ones(2)
         ev, n_ev = np.zeros((1, 3)), np.zeros(1, dtype=np.int64)
-        jit.bind(stepper.plant_steps, *self._steps_args(one, one, ev, n_ev, np.empty((1, len(self._k_out)))))
+        if many:
+            jit.bind(stepper.plant_steps, *self._stepping_args(one, one, ev, n_ev), np.empty((1, len(self._k_out))))
+        else:
+            jit.bind(stepper.plant_step, *self._stepping_args(0.0, 1.0, ev, n_ev))
         if replay:
             jit.bind(stepper.replay, *self._replay_args(0.0, self._ctl, t_out, np.empty((2, lumped.N_STATE)), ev, n_ev,
                                                         self._scratch))
@@ -451,10 +456,7 @@ class GripperPlant:
         while True:
             seg, buf, pts = self._scratch
             self._n_ev[0] = 0
-            status = stepper.plant_step(t0, t1, self.x, self._y_open, self._e_coil, self._H_t, self._H_u,
-                                        self._H_n, self._VP, self._tau, self._motor, self._env2, self.prm, A, b,
-                                        bhat, c, self._ctl, self._atol, self._ev, self._n_ev, self._kstats, self._h,
-                                        self._look, seg, buf, pts, self._k_out)
+            status = stepper.plant_step(*self._stepping_args(t0, t1, self._ev, self._n_ev))
             if status != stepper.FAIL_CAPACITY:
                 break
             self._grow_scratch(t0, t1)

@@ -46,7 +46,7 @@ from cosim.scene import load_scene
 loads = []
 place = elf.load
 elf.load = lambda *a, **k: loads.append(1) or place(*a, **k)
-scene = load_scene(sys.argv[1])
+scene = load_scene(sys.argv[1], overrides=dict(a.split("=", 1) for a in sys.argv[3:]) or None)
 load_code(scene)
 before = len(loads)
 if sys.argv[2] == "run":
@@ -58,13 +58,14 @@ print(before, len(loads) - before)
 def test_hcm_runs_start_up_loads_the_compiled_kernels_the_simulation_then_calls(tmp_path):
     # `hcm run` loads the kernels of the scene's plant and its estimate's twin in its start-up (cosim.run.load_code),
     # so simulate_s times no loading: the run and the twin load none after it (the native route; a fresh interpreter)
-    def loads(scene, run=True):
+    def loads(scene, *overrides, run=True):
         env = {k: v for k, v in os.environ.items() if k != "HCM_KERNEL"}
-        r = subprocess.run([sys.executable, "-c", LOADS, str(scene), "run" if run else "load"], capture_output=True, text=True, timeout=300,
-                           cwd=str(ROOT), env=env)
+        r = subprocess.run([sys.executable, "-c", LOADS, str(scene), "run" if run else "load", *overrides],
+                           capture_output=True, text=True, timeout=300, cwd=str(ROOT), env=env)
         assert r.returncode == 0, r.stderr
         return [int(n) for n in r.stdout.split()]
-    loaded, during = loads(SNAP)
-    assert loaded == 3 and during == 0        # write_outputs, plant_steps and the replay: each one object
-    pymunk = ROOT / "scenes" / "pneumatic_pick_tape.toml"
-    assert loads(pymunk, run=False) == [0, 0]     # a pymunk scene: nothing of GripperPlant's is loaded for it
+    assert loads(SNAP) == [3, 0]        # write_outputs, plant_steps (many steps a call) and the replay: an object each
+    can = ROOT / "scenes" / "can_grasp_release.toml"
+    assert loads(can, "plant=direct") == [3, 0]      # the master steps a CAN scene one point a call: plant_step
+    assert loads(can, run=False) == [0, 0]           # its FMU plant loads its own copy of the code, in the FMU
+    assert loads(ROOT / "scenes" / "pneumatic_pick_tape.toml", run=False) == [0, 0]      # the pymunk fingers
