@@ -119,14 +119,17 @@ def run_scene(scene, progress=None, recorder=None, estimate_later=False):
     return RunResult(t, columns, summary, scene, can_log, log_dir, plot, streamed, pending, pending_csv=pending_csv)
 
 
-def load_code(scene):
+def load_code(scene, progress=None):
     """Load the compiled kernels a run of ``scene`` calls in process, without running them
     (``GripperPlant.load_code``): the plant's steps (a schedule's run takes many in one call, the master steps a CAN
     scene's point by point) and, with the error estimate on, its twin's replay. ``hcm run`` does it as it imports its
     modules, in its start-up (``startup_s``), while the plot worker imports matplotlib beside it. A scene whose plant
-    runs no such kernel (the pymunk fingers, an FMU, the scipy baseline) loads nothing here."""
+    runs no such kernel (the pymunk fingers, an FMU, the scipy baseline) loads nothing here. On this code's first
+    run on a machine they are compiled here: ``progress`` as for ``run_scene`` (not False: that is said first)."""
     if scene.plant == "fmu" or scene.finger != "rom" or hasattr(scene.numerics, "build_plant"):
         return
+    if mode_for(progress) is not None:
+        notice_compilation()
     build_plant(scene, scene.numerics).load_code(many=scene.can is None, replay=bool(scene.error_estimate))
 
 

@@ -166,3 +166,19 @@ def test_a_plant_run_imports_neither_numba_scipy_linalg_nor_matplotlib():
                                   env=dict(os.environ, PYTHONPATH=str(ROOT)), timeout=600)
             assert done.returncode == 0, done.stderr
     assert done.stdout.strip().splitlines()[-1] == "imported:"
+
+
+def test_hcm_runs_start_up_says_a_cold_cache_before_it_loads_the_kernels(monkeypatch, capsys):
+    # `hcm run` loads (on a machine's first run: compiles) the kernels in its start-up (cosim.run.load_code): the
+    # line that says a minute of compiling is coming is printed before that, and not with --no-progress
+    from cosim import run
+    from cosim.scene import load_scene
+    from plant_models.gripper import GripperPlant
+
+    said = []
+    monkeypatch.setattr(jit, "cache_is_warm", lambda: False)
+    monkeypatch.setattr(GripperPlant, "load_code", lambda self, **kw: said.append(capsys.readouterr().err))
+    scene = load_scene(Path(__file__).resolve().parents[1] / "scenes" / "pneumatic_snap.toml")
+    run.load_code(scene)
+    run.load_code(scene, progress=False)
+    assert len(said) == 2 and "compiling the plant's kernels" in said[0] and said[1] == ""

@@ -40,7 +40,8 @@ def main(args):
         from cosim.summary import KEEP
 
         scene = load_scene(args.scene)
-        load_code(scene)                 # the compiled kernels, loaded in the start-up as modules are imported
+        progress = False if args.no_progress else None
+        load_code(scene, progress)       # the compiled kernels, loaded in the start-up as modules are imported
         target = claim(args.out, VERB, "--out", inputs=[scene.path])
         with target.writing() as folder:
             announce = None if plotter is None else lambda names: plotter.prepare(names, (0.0, scene.duration))
@@ -50,8 +51,7 @@ def main(args):
             # the run and its error estimate's twin have the two cores while they both compute (plot_worker)
             pause = plotter is not None and twin_beside(scene)
             with plotter.paused() if pause else contextlib.nullcontext():
-                result = run_scene(scene, progress=False if args.no_progress else None, recorder=recorder,
-                                   estimate_later=True)
+                result = run_scene(scene, progress=progress, recorder=recorder, estimate_later=True)
             output_from = time.perf_counter()
             write_results(folder, result, plot=plotter if plotter is not None else False,
                           before_summary=lambda s: timing.finish(s, started, simulate_from, output_from,
