@@ -319,8 +319,10 @@ def _fresh(python, fmu, script):
 
 
 def _pip(python, *packages):
-    # pip of this environment installs into the fresh one (`pip --python`), which saves ensurepip's time
-    subprocess.run([sys.executable, "-m", "pip", "--python", str(python), "install", "-q", *packages],
+    # pip of this environment installs into the fresh one (`pip --python`), which saves ensurepip's time; it does not
+    # byte-compile every installed file (numpy's and numba's: 4-7 s of this test): the FMU's first import compiles
+    # what it imports, as in any site-packages without .pyc files, and nothing the test checks depends on them
+    subprocess.run([sys.executable, "-m", "pip", "--python", str(python), "install", "-q", "--no-compile", *packages],
                    check=True, capture_output=True, timeout=600)
 
 
