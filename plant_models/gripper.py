@@ -452,9 +452,7 @@ class GripperPlant:
                                 self._VP, self._motor, self._env2, self.prm, buf, pts, self._k_out)
             self._values = None
             return
-        A, b, bhat, c = self._tab
         while True:
-            seg, buf, pts = self._scratch
             self._n_ev[0] = 0
             status = stepper.plant_step(*self._stepping_args(t0, t1, self._ev, self._n_ev))
             if status != stepper.FAIL_CAPACITY:
