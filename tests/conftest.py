@@ -26,7 +26,8 @@ LONGEST_FIRST = ("hil_tests/test_pymunk_scenes.py", "tests/test_fmu.py", "tests/
 in that order: pyproject's addopts hand modules to the workers in the order of the items
 (``--no-loadscope-reorder``), and with the longest first the two workers finish together instead of one waiting for
 the other's last long module (8 s of a 100 s suite when xdist ordered the modules by their number of tests). A
-module renamed and not renamed here only falls back to its place in the collection."""
+module renamed and not renamed here would only fall back to its place in the collection:
+``tests/test_suite_order.py`` fails instead."""
 
 
 def pytest_collection_modifyitems(items):
