@@ -15,6 +15,7 @@ import contextlib
 import gc
 import os
 import pickle
+import select
 import signal
 import threading
 from dataclasses import dataclass
@@ -42,21 +43,35 @@ def job(result):
     return PlotJob(result.time, result.columns, result.summary, getattr(result, "plot", None))
 
 
+BOUND_WAIT_S = 1.0
+"""How long ``PlotWorker.paused`` waits, once, for the child to say whether it dies with its parent, s."""
+
+
 class PlotWorker:
     """A child process waiting to draw one plot (``draw``), or nothing on a platform without ``fork`` or in a process
     that runs other threads (see the module's docstring)."""
 
     def __init__(self):
         self.pid = None
+        self._bound, self._dies = None, False
         if not hasattr(os, "fork") or threading.active_count() > 1:
             return
         read, write = os.pipe()
+        bound_r, bound_w = os.pipe()                 # the child's one byte: whether it dies with this process
+        parent = os.getpid()
         pid = os.fork()
-        if pid == 0:                                 # the child: never returns
-            os.close(write)
-            os._exit(_child(read))
+        if pid == 0:                                 # the child: never returns, nor unwinds into the caller
+            code = 1
+            try:
+                os.close(write)
+                os.close(bound_r)
+                _say_bound(bound_w, _die_with(parent))
+                code = _child(read)
+            finally:
+                os._exit(code)
         os.close(read)
-        self._write = write
+        os.close(bound_w)
+        self._write, self._bound = write, bound_r
         self.pid = pid
 
     def prepare(self, signals, span):
@@ -72,8 +87,10 @@ class PlotWorker:
         the two then have the two cores to themselves instead of sharing them with matplotlib's import (the demo's
         simulation plus estimate 20.1 ms against 26.7 ms, medians of 11 alternating runs; the whole run, which ends
         with the plot, 16 ms longer). Messages sent meanwhile wait in the pipe, so the job is sent after the block
-        (``start_drawing``), once the child reads again. A stopped child can still be killed (``cancel``)."""
-        stopped = self._signal(signal.SIGSTOP)
+        (``start_drawing``), once the child reads again. A stopped child can still be killed (``cancel``). It is
+        stopped only once it has said that it dies with this process (:func:`_die_with`): elsewhere, or if it has not
+        said so within ``BOUND_WAIT_S``, it goes on as it is."""
+        stopped = self._dies_with_parent() and self._signal(signal.SIGSTOP)
         try:
             yield self
         finally:
@@ -108,6 +125,16 @@ class PlotWorker:
             self._close()
             self._wait()
 
+    def _dies_with_parent(self):
+        """Whether the child has said that the kernel kills it when this process dies (waiting for its byte up to
+        ``BOUND_WAIT_S`` once: ``hcm run`` asks a tenth of a second after the fork, and finds it there)."""
+        if self._bound is not None:
+            ready = select.select([self._bound], [], [], BOUND_WAIT_S)[0]
+            self._dies = bool(ready) and os.read(self._bound, 1) == b"1"
+            os.close(self._bound)
+            self._bound = None
+        return self._dies
+
     def _signal(self, signum):
         """Send ``signum`` to the child; whether it was there to get it."""
         if self.pid is None:
@@ -129,10 +156,13 @@ class PlotWorker:
             pass
 
     def _close(self):
-        try:
-            os.close(self._write)
-        except OSError:
-            pass
+        for fd in (self._write, self._bound):
+            try:
+                if fd is not None:
+                    os.close(fd)
+            except OSError:
+                pass
+        self._bound = None
 
     def _wait(self):
         pid, self.pid = self.pid, None
@@ -161,6 +191,39 @@ def cancel_early():
     """Stop a worker ``start_early`` forked that no run took (a command line that did not parse, an error)."""
     while _EARLY:
         _EARLY.pop().cancel()
+
+
+def _say_bound(fd, bound):
+    """The child's byte on ``fd`` (b"1": it dies with its parent), then ``fd`` closed. A parent that has closed its
+    end already (it drew without pausing) is not an error."""
+    try:
+        os.write(fd, b"1" if bound else b"0")
+    except OSError:
+        pass
+    os.close(fd)
+
+
+PR_SET_PDEATHSIG = 1
+"""Linux's prctl option: the signal this process gets when its parent dies."""
+
+
+def _die_with(parent):
+    """Have the kernel kill this child when ``parent`` (its parent's pid) dies, even while it is stopped
+    (``PlotWorker.paused``): a parent killed by SIGKILL (the OOM killer, ``kill -9``) in its pause would otherwise
+    leave it stopped for good, where no shell's job control sends the orphaned group SIGHUP and SIGCONT. A child that
+    runs reads the pipe's end instead, as before. Whether it is so: Linux's prctl; elsewhere False (and the child is
+    never stopped). matplotlib imports ctypes anyway."""
+    import ctypes
+
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return False
+    if prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL)) != 0:
+        return False
+    if os.getppid() != parent:                       # the parent died before the prctl
+        os._exit(1)
+    return True
 
 
 def _child(read):

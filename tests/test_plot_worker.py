@@ -185,3 +185,54 @@ def test_a_paused_child_is_stopped_in_the_block_continued_after_it_and_still_dra
     assert path.read_bytes()[:8] == PNG
     assert _draw(tmp_path, "announced") == ["True", "False"]
     assert (tmp_path / "plot.png").read_bytes() == path.read_bytes()    # the figure the unpaused child draws
+
+
+ORPHAN = textwrap.dedent("""
+    import time
+    from cosim.plot_worker import PlotWorker
+
+    worker = PlotWorker()
+    with worker.paused():
+        deadline = time.monotonic() + 10.0
+        while True:                                    # stopped once the signal lands
+            with open(f"/proc/{worker.pid}/stat") as f:
+                letter = f.read().rsplit(")", 1)[1].split()[0]
+            if letter == "T" or time.monotonic() > deadline:
+                break
+            time.sleep(0.001)
+        print(worker.pid, letter, flush=True)
+        time.sleep(60)                                 # killed here, with SIGKILL, by the test
+""")
+
+
+def test_a_worker_paused_when_its_parent_is_killed_does_not_stay_stopped():
+    # a parent killed (SIGKILL) while its worker is stopped: the kernel kills the worker too (PR_SET_PDEATHSIG), where
+    # no job control would send the orphaned group SIGHUP and SIGCONT (the parent here has its own session). Without
+    # that guarantee the worker is never stopped (BOUND_WAIT_S), and the first check fails
+    import os
+    import signal
+    import time
+
+    parent = subprocess.Popen([sys.executable, "-c", ORPHAN], stdout=subprocess.PIPE, text=True,
+                              start_new_session=True)
+    try:
+        child, paused = parent.stdout.readline().split()
+        child = int(child)
+    finally:
+        parent.kill()
+        parent.wait()
+    assert paused == "T"                               # stopped: it had said it dies with its parent (Linux)
+
+    def state():
+        try:
+            with open(f"/proc/{child}/stat") as f:
+                return f.read().rsplit(")", 1)[1].split()[0]
+        except FileNotFoundError:
+            return "gone"
+    deadline = time.monotonic() + 10.0
+    while state() not in ("gone", "Z") and time.monotonic() < deadline:
+        time.sleep(0.01)
+    final = state()
+    if final not in ("gone", "Z"):
+        os.kill(child, signal.SIGKILL)
+    assert final in ("gone", "Z")                      # exited (a zombie until its new parent reaps it)
