@@ -124,13 +124,16 @@ def load_code(scene, progress=None):
     (``GripperPlant.load_code``): the plant's steps (a schedule's run takes many in one call, the master steps a CAN
     scene's point by point) and, with the error estimate on, its twin's replay. ``hcm run`` does it as it imports its
     modules, in its start-up (``startup_s``), while the plot worker imports matplotlib beside it. A scene whose plant
-    runs no such kernel (the pymunk fingers, an FMU, the scipy baseline) loads nothing here. On this code's first
+    runs no such kernel (the pymunk fingers, the scipy baseline) loads nothing here. On this code's first
     run on a machine they are compiled here: ``progress`` as for ``run_scene`` (not False: that is said first)."""
-    if scene.plant == "fmu" or scene.finger != "rom" or hasattr(scene.numerics, "build_plant"):
+    if scene.finger != "rom" or hasattr(scene.numerics, "build_plant"):
         return
     if mode_for(progress) is not None:
         notice_compilation()
-    build_plant(scene, scene.numerics).load_code(many=scene.can is None, replay=bool(scene.error_estimate))
+    # the master steps a schedule's in-process plant many points a call; a CAN scene's one point a call, and an FMU
+    # one fmi2DoStep a point, whose slave runs this process's plant_models (docs/fmu.md)
+    many = scene.can is None and scene.plant != "fmu"
+    build_plant(scene, scene.numerics).load_code(many=many, replay=bool(scene.error_estimate))
 
 
 def twin_beside(scene):

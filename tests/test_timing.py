@@ -57,7 +57,8 @@ print(before, len(loads) - before)
 
 def test_hcm_runs_start_up_loads_the_compiled_kernels_the_simulation_then_calls(tmp_path):
     # `hcm run` loads the kernels of the scene's plant and its estimate's twin in its start-up (cosim.run.load_code),
-    # so simulate_s times no loading: the run and the twin load none after it (the native route; a fresh interpreter)
+    # so simulate_s times no loading: the run and the twin load none after it (the native route; a fresh interpreter),
+    # whether the plant is in process or an FMU
     def loads(scene, *overrides, run=True):
         env = {k: v for k, v in os.environ.items() if k != "HCM_KERNEL"}
         r = subprocess.run([sys.executable, "-c", LOADS, str(scene), "run" if run else "load", *overrides],
@@ -67,5 +68,6 @@ def test_hcm_runs_start_up_loads_the_compiled_kernels_the_simulation_then_calls(
     assert loads(SNAP) == [3, 0]        # write_outputs, plant_steps (many steps a call) and the replay: an object each
     can = ROOT / "scenes" / "can_grasp_release.toml"
     assert loads(can, "plant=direct") == [3, 0]      # the master steps a CAN scene one point a call: plant_step
-    assert loads(can, run=False) == [0, 0]           # its FMU plant loads its own copy of the code, in the FMU
+    fmu = ROOT / "scenes" / "pneumatic_snap_fmu.toml"
+    assert loads(fmu) == [3, 0]         # the FMU's slave runs this process's plant_models: plant_step, one a point
     assert loads(ROOT / "scenes" / "pneumatic_pick_tape.toml", run=False) == [0, 0]      # the pymunk fingers
