@@ -395,14 +395,13 @@ class GripperPlant:
         """Load the compiled code the plant's steps run, without running it (``jit.bind``: arguments of the types
         those calls pass): :meth:`do_steps`' (``many``) or :meth:`do_step`'s, and with ``replay``
         :meth:`prepare_replay`'s. For a caller that times its simulation and counts loading code, as importing
-        modules, before it. Nothing to load on the Python paths (rk4, scipy, ``HCM_KERNEL=python``)."""
-        if not self.can_step_many:
-            return
+        modules, before it. The steps of rk4 and scipy run in Python (nothing to load); the replay is esdirk3's
+        whatever the plant's own method. Nothing at all with ``HCM_KERNEL=python``."""
         one, t_out = np.ones(1), np.ones(2)
         ev, n_ev = np.zeros((1, 3)), np.zeros(1, dtype=np.int64)
-        if many:
+        if self.can_step_many and many:
             jit.bind(stepper.plant_steps, *self._stepping_args(one, one, ev, n_ev), np.empty((1, len(self._k_out))))
-        else:
+        elif self.can_step_many:
             jit.bind(stepper.plant_step, *self._stepping_args(0.0, 1.0, ev, n_ev))
         if replay:
             jit.bind(stepper.replay, *self._replay_args(0.0, self._ctl, t_out, np.empty((2, lumped.N_STATE)), ev, n_ev,

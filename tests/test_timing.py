@@ -46,7 +46,9 @@ from cosim.scene import load_scene
 loads = []
 place = elf.load
 elf.load = lambda *a, **k: loads.append(1) or place(*a, **k)
-scene = load_scene(sys.argv[1], overrides=dict(a.split("=", 1) for a in sys.argv[3:]) or None)
+import tomllib
+overrides = {k: tomllib.loads(f"v = {v}")["v"] for k, v in (a.split("=", 1) for a in sys.argv[3:])}
+scene = load_scene(sys.argv[1], overrides=overrides or None)
 load_code(scene)
 before = len(loads)
 if sys.argv[2] == "run":
@@ -67,7 +69,9 @@ def test_hcm_runs_start_up_loads_the_compiled_kernels_the_simulation_then_calls(
         return [int(n) for n in r.stdout.split()]
     assert loads(SNAP) == [3, 0]        # write_outputs, plant_steps (many steps a call) and the replay: an object each
     can = ROOT / "scenes" / "can_grasp_release.toml"
-    assert loads(can, "plant=direct") == [3, 0]      # the master steps a CAN scene one point a call: plant_step
+    assert loads(can, 'plant="direct"') == [3, 0]    # the master steps a CAN scene one point a call: plant_step
     fmu = ROOT / "scenes" / "pneumatic_snap_fmu.toml"
     assert loads(fmu) == [3, 0]         # the FMU's slave runs this process's plant_models: plant_step, one a point
+    rk4 = ('numerics.method="rk4"', "numerics.step_ms=0.01")
+    assert loads(SNAP, *rk4, run=False) == [2, 0]    # rk4 steps in Python; its twin still replays with esdirk3
     assert loads(ROOT / "scenes" / "pneumatic_pick_tape.toml", run=False) == [0, 0]      # the pymunk fingers
