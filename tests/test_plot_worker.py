@@ -140,20 +140,31 @@ def test_the_child_imports_matplotlib_without_its_3d_axes_unless_matplotlib_need
     assert (tmp_path / "plot.png").read_bytes() == child
 
 
+def wait_state(pid, done, timeout=10.0):
+    """The state letter of process ``pid`` (/proc: "T" stopped, "Z" exited and not reaped; "gone" once reaped) as
+    soon as ``done(letter)``, or when ``timeout`` (s) has passed: a signal lands when its process next runs. Also
+    handed, as source, to the scripts below."""
+    import time
+
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                letter = f.read().rsplit(")", 1)[1].split()[0]
+        except FileNotFoundError:
+            letter = "gone"
+        if done(letter) or time.monotonic() > deadline:
+            return letter
+        time.sleep(0.001)
+
+
 PAUSED = textwrap.dedent("""
-    import sys, time
+    import sys
     import numpy as np
     from cosim.plot_worker import PlotWorker, PlotJob
 
     def state(pid, stopped):
-        # the child's state letter once it is (or is no longer) stopped: a signal lands when the child next runs
-        deadline = time.monotonic() + 10.0
-        while True:
-            with open(f"/proc/{pid}/stat") as f:
-                letter = f.read().rsplit(")", 1)[1].split()[0]
-            if (letter == "T") == stopped or time.monotonic() > deadline:
-                return letter
-            time.sleep(0.001)
+        return wait_state(pid, lambda letter: (letter == "T") == stopped)
 
     worker = PlotWorker()
     states = []
@@ -171,15 +182,22 @@ PAUSED = textwrap.dedent("""
     t = np.linspace(0.0, 0.1, 11)
     worker.draw(sys.argv[1], PlotJob(t, {"finger_gap": ("m", 0.03 - 0.2 * t)},
                                      {"scene": {"name": "probe"}, "snap": {"t_start_s": None}, "model": {}}))
-    print(" ".join(s if s == "T" else "running" for s in states), "cosim.plot" in sys.modules)
+    print(" ".join("running" if s in ("R", "S", "D") else s for s in states), "cosim.plot" in sys.modules)
 """)
+
+
+def _with_wait_state(script):
+    import inspect
+
+    return inspect.getsource(wait_state) + script
 
 
 def test_a_paused_child_is_stopped_in_the_block_continued_after_it_and_still_draws(tmp_path):
     # hcm run simulates inside paused() when the error estimate's twin runs beside it: the child is stopped there
     # (state T), continued however the block ends (an exception too), and draws the announced figure afterwards
     path = tmp_path / "paused.png"
-    r = subprocess.run([sys.executable, "-c", PAUSED, str(path)], capture_output=True, text=True, timeout=120)
+    r = subprocess.run([sys.executable, "-c", _with_wait_state(PAUSED), str(path)], capture_output=True, text=True,
+                       timeout=120)
     assert r.returncode == 0, r.stderr
     assert r.stdout.split() == ["T", "running", "T", "running", "False"]     # the child drew it
     assert path.read_bytes()[:8] == PNG
@@ -193,14 +211,7 @@ ORPHAN = textwrap.dedent("""
 
     worker = PlotWorker()
     with worker.paused():
-        deadline = time.monotonic() + 10.0
-        while True:                                    # stopped once the signal lands
-            with open(f"/proc/{worker.pid}/stat") as f:
-                letter = f.read().rsplit(")", 1)[1].split()[0]
-            if letter == "T" or time.monotonic() > deadline:
-                break
-            time.sleep(0.001)
-        print(worker.pid, letter, flush=True)
+        print(worker.pid, wait_state(worker.pid, lambda letter: letter == "T"), flush=True)
         time.sleep(60)                                 # killed here, with SIGKILL, by the test
 """)
 
@@ -211,9 +222,8 @@ def test_a_worker_paused_when_its_parent_is_killed_does_not_stay_stopped():
     # that guarantee the worker is never stopped (BOUND_WAIT_S), and the first check fails
     import os
     import signal
-    import time
 
-    parent = subprocess.Popen([sys.executable, "-c", ORPHAN], stdout=subprocess.PIPE, text=True,
+    parent = subprocess.Popen([sys.executable, "-c", _with_wait_state(ORPHAN)], stdout=subprocess.PIPE, text=True,
                               start_new_session=True)
     try:
         child, paused = parent.stdout.readline().split()
@@ -222,17 +232,7 @@ def test_a_worker_paused_when_its_parent_is_killed_does_not_stay_stopped():
         parent.kill()
         parent.wait()
     assert paused == "T"                               # stopped: it had said it dies with its parent (Linux)
-
-    def state():
-        try:
-            with open(f"/proc/{child}/stat") as f:
-                return f.read().rsplit(")", 1)[1].split()[0]
-        except FileNotFoundError:
-            return "gone"
-    deadline = time.monotonic() + 10.0
-    while state() not in ("gone", "Z") and time.monotonic() < deadline:
-        time.sleep(0.01)
-    final = state()
+    final = wait_state(child, lambda letter: letter in ("gone", "Z"))
     if final not in ("gone", "Z"):
         os.kill(child, signal.SIGKILL)
     assert final in ("gone", "Z")                      # exited (a zombie until its new parent reaps it)
