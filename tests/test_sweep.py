@@ -140,7 +140,13 @@ def test_an_interrupted_sweep_resumes_without_redoing_finished_samples(tmp_path)
         while not (samples.exists() and samples.read_text().count("\n") >= 2):
             assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
             time.sleep(0.1)
+        # held first (SIGSTOP acts at once, a Python handler only at the main thread's next bytecode), so that the
+        # samples left are still left when the Ctrl-C lands however late this loop saw the journal on a loaded
+        # machine (readme-check's suite once saw all 24 finish first: exit 0); tasks the workers finish meanwhile are
+        # in flight, as at any Ctrl-C
+        proc.send_signal(signal.SIGSTOP)
         proc.send_signal(signal.SIGINT)
+        proc.send_signal(signal.SIGCONT)
         _, err = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
