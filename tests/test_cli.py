@@ -62,33 +62,72 @@ def _hour_scene(tmp_path):
     return path
 
 
-@pytest.mark.parametrize("stop", [signal.SIGINT, signal.SIGTERM])
-def test_an_hour_long_run_says_its_cost_shows_progress_and_leaves_nothing_when_stopped(tmp_path, stop):
-    """Off a terminal: the size up front, the time estimate after the first seconds, a progress line every few
-    seconds; then Ctrl-C (or SIGTERM) removes the half-written folder: nothing is left but the user's file."""
+def _start_hour_run(tmp_path):
+    """An hour-long run started off a terminal beside a file of the user's, and the list its stderr lines go to."""
     (tmp_path / "notes.txt").write_bytes(b"mine")
     scene = _hour_scene(tmp_path)
     proc = subprocess.Popen([sys.executable, "-m", "cosim.cli", "run", str(scene), "--out", "out/hour"],
                             cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    seen = []
-    try:
-        deadline = time.monotonic() + 240
-        while not any(" sim s (" in line for line in seen) and time.monotonic() < deadline:
-            line = proc.stderr.readline()
-            if not line:
-                break
-            seen.append(line.rstrip("\n"))
-        assert any(line.startswith("run: 3600 s simulated, 7,200,001 points; timeseries.csv about ") for line in seen)
-        assert any(line.startswith("run: about ") and "for 3600 s simulated" in line for line in seen), seen
-        assert any(" sim s (" in line and " elapsed, about " in line for line in seen), seen
-        assert list((tmp_path / "out").glob(".hour.hcm-*/timeseries.csv"))      # streaming into the temporary folder
-        proc.send_signal(stop)
-        rest = proc.communicate(timeout=60)[1]
-    finally:
-        proc.kill()
+    return proc, []
+
+
+def _read_until(proc, seen, done, timeout=240):
+    """Append ``proc``'s stderr lines to ``seen`` until ``done(seen)`` or ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    while not done(seen) and time.monotonic() < deadline:
+        line = proc.stderr.readline()
+        if not line:
+            break
+        seen.append(line.rstrip("\n"))
+
+
+def _stop_leaves_nothing(proc, stop, tmp_path):
+    """``stop`` (a signal) ends the run with 130 and one line, and removes everything it wrote but the user's file."""
+    proc.send_signal(stop)
+    rest = proc.communicate(timeout=60)[1]
     assert proc.returncode == 130, rest
     assert rest.strip().splitlines()[-1] == "error: interrupted" and "Traceback" not in rest
     assert sorted(p.name for p in tmp_path.iterdir()) == ["hour.toml", "notes.txt"]   # no out/, no temporary folder
+
+
+def _lines_in(path, head=1 << 16):
+    """Complete lines in the first ``head`` bytes of ``path``."""
+    with open(path, "rb") as f:
+        return f.read(head).count(b"\n")
+
+
+SIZE_LINE = "run: 3600 s simulated, 7,200,001 points; timeseries.csv about "
+
+
+def test_an_hour_long_run_says_its_cost_shows_progress_and_leaves_nothing_when_stopped(tmp_path):
+    """Off a terminal: the size up front, the time estimate after the first seconds, a progress line every few
+    seconds; then Ctrl-C removes the half-written folder: nothing is left but the user's file."""
+    proc, seen = _start_hour_run(tmp_path)
+    try:
+        _read_until(proc, seen, lambda seen: any(" sim s (" in line for line in seen))
+        assert any(line.startswith(SIZE_LINE) for line in seen), seen
+        assert any(line.startswith("run: about ") and "for 3600 s simulated" in line for line in seen), seen
+        assert any(" sim s (" in line and " elapsed, about " in line for line in seen), seen
+        assert list((tmp_path / "out").glob(".hour.hcm-*/timeseries.csv"))      # streaming into the temporary folder
+        _stop_leaves_nothing(proc, signal.SIGINT, tmp_path)
+    finally:
+        proc.kill()
+
+
+def test_sigterm_while_a_long_run_streams_its_results_leaves_nothing(tmp_path):
+    """SIGTERM (a service manager's stop) as soon as rows of the time series are streaming into its temporary folder:
+    the same clean end as Ctrl-C. (Its progress lines are the test above's: this one need not wait the seconds for them.)"""
+    proc, seen = _start_hour_run(tmp_path)
+    try:
+        _read_until(proc, seen, lambda seen: any(line.startswith(SIZE_LINE) for line in seen))
+        assert any(line.startswith(SIZE_LINE) for line in seen), seen
+        deadline = time.monotonic() + 240
+        while not any(_lines_in(f) > 1 for f in (tmp_path / "out").glob(".hour.hcm-*/timeseries.csv")):
+            assert time.monotonic() < deadline and proc.poll() is None, seen      # rows beyond the header
+            time.sleep(0.05)
+        _stop_leaves_nothing(proc, signal.SIGTERM, tmp_path)
+    finally:
+        proc.kill()
 
 
 def bench(*argv, cwd):
