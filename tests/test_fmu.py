@@ -422,21 +422,28 @@ def test_the_exit_release_calls_only_a_binary_that_is_still_mapped(fmu, tmp_path
 
 
 VALGRIND_SCRIPT = textwrap.dedent("""
-    import sys, tempfile
+    import json, os, sys, tempfile
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
 
-    fmu, variant = sys.argv[1], sys.argv[2]
+    fmu = sys.argv[1]
     md = read_model_description(fmu)
-    unzipdir = extract(fmu, tempfile.mkdtemp())
-    if variant == "without the slave's fixes":
-        sys.path.insert(0, str(unzipdir) + "/resources")
-        import slave                            # the module pythonfmu then imports: constructor messages are
-        slave.GripperPlant._log = slave.GripperPlant.log   # queued at once, and nothing is released at exit
-        slave._release_pythonfmu_state_at_exit = lambda resources: None
-    s = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier=md.coSimulation.modelIdentifier)
-    s.instantiate()                             # the constructor logs (HCM_KERNEL=python: the plain-Python kernel)
-    s.freeInstance()
+    children = {}
+    for variant in sys.argv[2:]:
+        pid = os.fork()                         # the start-up so far (Python's, fmpy's, numpy's) is shared
+        if pid == 0:                            # an importing process of its own from here to its exit
+            unzipdir = extract(fmu, tempfile.mkdtemp())
+            if variant == "without the slave's fixes":
+                sys.path.insert(0, str(unzipdir) + "/resources")
+                import slave                    # the module pythonfmu then imports: constructor messages are
+                slave.GripperPlant._log = slave.GripperPlant.log   # queued at once, and nothing is released at exit
+                slave._release_pythonfmu_state_at_exit = lambda resources: None
+            s = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier=md.coSimulation.modelIdentifier)
+            s.instantiate()                     # the constructor logs (HCM_KERNEL=python: the plain-Python kernel)
+            s.freeInstance()
+            sys.exit(0)                         # the interpreter's own exit: where the second error was
+        children[variant] = pid
+    print(json.dumps({v: [pid, os.waitpid(pid, 0)[1]] for v, pid in children.items()}))
 """)
 
 
@@ -460,20 +467,22 @@ def test_importing_process_makes_no_invalid_access_in_pythonfmus_binary(fmu, tmp
     # and at exit decrements a count in its own freed PyState (cosim/fmu/slave.py says how). The second aborted the
     # fresh-environment test in CI with "corrupted double-linked list"; valgrind reports both every time. The slave
     # holds the constructor's messages and releases the state at exit: valgrind then finds no error in the binary. The
-    # same script with the slave's two fixes undone shows both (the check finds what it looks for).
+    # same script with the slave's two fixes undone shows both (the check finds what it looks for). One process under
+    # valgrind starts and imports once, then forks a child per variant (its own instance, its own exit): about 6 s
+    # of CPU less than two processes each starting under valgrind.
     script = tmp_path / "instantiate_and_free.py"
     script.write_text(VALGRIND_SCRIPT)
     env = {**os.environ, "HCM_KERNEL": "python"}
     variants = ("as built", "without the slave's fixes")
     quick = ["--undef-value-errors=no", "--leak-check=no", "--num-callers=16", "--read-inline-info=no"]  # 20 % less
-    runs = [subprocess.Popen(["valgrind", *quick, "--error-limit=no",
-                              f"--log-file={tmp_path / f'valgrind{k}.log'}", sys.executable, str(script), str(fmu),
-                              variant], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-            for k, variant in enumerate(variants)]
-    for k, run in enumerate(runs):
-        _out, err = run.communicate(timeout=300)
-        assert run.returncode == 0, (variants[k], err[-2000:])
-    fixed, unfixed = (_errors_in_binary((tmp_path / f"valgrind{k}.log").read_text()) for k in range(2))
+    run = subprocess.run(["valgrind", *quick, "--error-limit=no", f"--log-file={tmp_path / 'valgrind%p.log'}",
+                          sys.executable, str(script), str(fmu), *variants], env=env, capture_output=True, text=True,
+                         timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    children = json.loads(run.stdout.splitlines()[-1])
+    assert {v: status for v, (_pid, status) in children.items()} == {v: 0 for v in variants}, run.stderr[-2000:]
+    logs = [(tmp_path / f"valgrind{children[v][0]}.log").read_text() for v in variants]    # valgrind: one per pid
+    fixed, unfixed = (_errors_in_binary(log) for log in logs)
     assert fixed == []
     assert any("finalizePythonInterpreter" in e and "free'd" in e for e in unfixed), unfixed
     assert any("clearLogBuffer" in e and "fmi2FreeInstance" in e and "free'd" in e for e in unfixed), unfixed
