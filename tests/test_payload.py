@@ -32,7 +32,7 @@ def test_a_holdable_roll_is_held_for_two_seconds():
     assert r.mass_g == pytest.approx(44.0)
     assert r.held
     assert abs(r.slip_mm) < 1.0                               # issue 3: slip under 1 mm over lift + 2 s hold
-    assert r.squeeze_N > 0.05                                 # it is the fingers that hold it (measured 0.24 N)
+    assert r.squeeze_N > 0.05                                 # it is the fingers that hold it (measured 0.26 N)
     assert not r.mirrored
 
 
