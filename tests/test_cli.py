@@ -116,7 +116,7 @@ def test_an_hour_long_run_says_its_cost_shows_progress_and_leaves_nothing_when_s
 
 def test_sigterm_while_a_long_run_streams_its_results_leaves_nothing(tmp_path):
     """SIGTERM (a service manager's stop) as soon as rows of the time series are streaming into its temporary folder:
-    the same clean end as Ctrl-C. (Its progress lines are the test above's: this one need not wait the seconds for them.)"""
+    the same clean end as Ctrl-C. (Its progress lines are the test above's: this one need not wait for them.)"""
     proc, seen = _start_hour_run(tmp_path)
     try:
         _read_until(proc, seen, lambda seen: any(line.startswith(SIZE_LINE) for line in seen))
