@@ -63,22 +63,24 @@ def _hour_scene(tmp_path):
 
 
 def _start_hour_run(tmp_path):
-    """An hour-long run started off a terminal beside a file of the user's, and the list its stderr lines go to."""
+    """An hour-long run started off a terminal beside a file of the user's."""
     (tmp_path / "notes.txt").write_bytes(b"mine")
     scene = _hour_scene(tmp_path)
     proc = subprocess.Popen([sys.executable, "-m", "cosim.cli", "run", str(scene), "--out", "out/hour"],
                             cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    return proc, []
+    return proc
 
 
-def _read_until(proc, seen, done, timeout=240):
-    """Append ``proc``'s stderr lines to ``seen`` until ``done(seen)`` or ``timeout`` s."""
+def _read_until(proc, done, timeout=240):
+    """``proc``'s stderr lines read until ``done(lines)`` or ``timeout`` s."""
+    seen = []
     deadline = time.monotonic() + timeout
     while not done(seen) and time.monotonic() < deadline:
         line = proc.stderr.readline()
         if not line:
             break
         seen.append(line.rstrip("\n"))
+    return seen
 
 
 def _stop_leaves_nothing(proc, stop, tmp_path):
@@ -102,9 +104,9 @@ SIZE_LINE = "run: 3600 s simulated, 7,200,001 points; timeseries.csv about "
 def test_an_hour_long_run_says_its_cost_shows_progress_and_leaves_nothing_when_stopped(tmp_path):
     """Off a terminal: the size up front, the time estimate after the first seconds, a progress line every few
     seconds; then Ctrl-C removes the half-written folder: nothing is left but the user's file."""
-    proc, seen = _start_hour_run(tmp_path)
+    proc = _start_hour_run(tmp_path)
     try:
-        _read_until(proc, seen, lambda seen: any(" sim s (" in line for line in seen))
+        seen = _read_until(proc, lambda seen: any(" sim s (" in line for line in seen))
         assert any(line.startswith(SIZE_LINE) for line in seen), seen
         assert any(line.startswith("run: about ") and "for 3600 s simulated" in line for line in seen), seen
         assert any(" sim s (" in line and " elapsed, about " in line for line in seen), seen
@@ -117,9 +119,9 @@ def test_an_hour_long_run_says_its_cost_shows_progress_and_leaves_nothing_when_s
 def test_sigterm_while_a_long_run_streams_its_results_leaves_nothing(tmp_path):
     """SIGTERM (a service manager's stop) as soon as rows of the time series are streaming into its temporary folder:
     the same clean end as Ctrl-C. (Its progress lines are the test above's: this one need not wait for them.)"""
-    proc, seen = _start_hour_run(tmp_path)
+    proc = _start_hour_run(tmp_path)
     try:
-        _read_until(proc, seen, lambda seen: any(line.startswith(SIZE_LINE) for line in seen))
+        seen = _read_until(proc, lambda seen: any(line.startswith(SIZE_LINE) for line in seen))
         assert any(line.startswith(SIZE_LINE) for line in seen), seen
         deadline = time.monotonic() + 240
         while not any(_lines_in(f) > 1 for f in (tmp_path / "out").glob(".hour.hcm-*/timeseries.csv")):
