@@ -255,9 +255,9 @@ def test_sweep_on_dask_scheduler_and_worker_processes(tmp_path):
         assert float(rows[0]["snap_t_start_s"]) > float(rows[1]["snap_t_start_s"])
         assert json.loads((out / "sweep.json").read_text())["scheduler"] == address
     finally:
+        # The worker first, then the scheduler: a worker whose scheduler stops under it retries for 8 s before it exits
         for p in reversed(procs):
             p.terminate()
-        for p in reversed(procs):
             try:
                 p.wait(timeout=30)
             except subprocess.TimeoutExpired:
