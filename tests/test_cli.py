@@ -62,11 +62,13 @@ def _hour_scene(tmp_path):
     return path
 
 
-def _start_hour_run(tmp_path):
-    """An hour-long run started off a terminal beside a file of the user's."""
+def _start_hour_run(tmp_path, *constants):
+    """An hour-long run started off a terminal beside a file of the user's; ``constants``: MODULE.NAME=VALUE set
+    before hcm starts (tests/hcm_with.py)."""
     (tmp_path / "notes.txt").write_bytes(b"mine")
     scene = _hour_scene(tmp_path)
-    proc = subprocess.Popen([sys.executable, "-m", "cosim.cli", "run", str(scene), "--out", "out/hour"],
+    hcm = [str(Path(__file__).with_name("hcm_with.py")), *constants, "--"] if constants else ["-m", "cosim.cli"]
+    proc = subprocess.Popen([sys.executable, *hcm, "run", str(scene), "--out", "out/hour"],
                             cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     return proc
 
@@ -103,8 +105,10 @@ SIZE_LINE = "run: 3600 s simulated, 7,200,001 points; timeseries.csv about "
 
 def test_an_hour_long_run_says_its_cost_shows_progress_and_leaves_nothing_when_stopped(tmp_path):
     """Off a terminal: the size up front, the time estimate after the first seconds, a progress line every few
-    seconds; then Ctrl-C removes the half-written folder: nothing is left but the user's file."""
-    proc = _start_hour_run(tmp_path)
+    seconds; then Ctrl-C removes the half-written folder: nothing is left but the user's file. The estimate after
+    0.5 s and the lines every 1 s, not 2 s and 5 s: the test need not wait out the defaults with a run and its twin
+    on both cores (the count of lines at the default interval: tests/test_recorder.py)."""
+    proc = _start_hour_run(tmp_path, "cosim.progress.CALIBRATION_S=0.5", "cosim.progress.LINE_INTERVAL_S=1.0")
     try:
         seen = _read_until(proc, lambda seen: any(" sim s (" in line for line in seen))
         assert any(line.startswith(SIZE_LINE) for line in seen), seen

@@ -1,0 +1,28 @@
+"""``hcm`` with some of its module constants set first (tests only): a wall-clock threshold the test would otherwise
+wait out, shortened. The code path is the user's; only the constant differs.
+
+    python tests/hcm_with.py MODULE.NAME=VALUE [...] -- HCM_ARGS...
+
+VALUE is a Python literal. The modules are imported before ``cosim.cli``, as ``cosim.cli`` imports them itself.
+"""
+
+import ast
+import importlib
+import sys
+
+
+def main(argv):
+    split = argv.index("--")
+    for setting in argv[:split]:
+        target, value = setting.split("=", 1)
+        module, name = target.rsplit(".", 1)
+        owner = importlib.import_module(module)
+        if not hasattr(owner, name):
+            raise SystemExit(f"hcm_with: {module} has no {name}")
+        setattr(owner, name, ast.literal_eval(value))
+    from cosim.cli import main as hcm
+    return hcm(argv[split + 1:])
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
