@@ -218,13 +218,14 @@ class Pull:
         self.force, self.pull_out, self._y0 = 0.0, None, None
 
     def advance(self, t, y_rel, held):
-        """Set the force for the step that starts at t (s) given the bodies' height y_rel (m) and whether held."""
+        """Set the force for the step that starts at t (s) given the bodies' height y_rel (m); ``held()``: whether
+        the object is held, asked once, at the start (a fabric's answer walks every contact of the pads)."""
         if self.pull_out is not None or t < self.test.t_start - 1e-12:
             self.force = 0.0
             return
         if self._y0 is None:
             self._y0 = y_rel
-            if not held:
+            if not held():
                 self.pull_out, self.force = 0.0, 0.0
                 return
         if self._y0 - y_rel > self.test.slip:

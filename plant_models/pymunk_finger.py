@@ -818,7 +818,7 @@ class PymunkFingers:
         """The pull test for the step that starts now: (handles of the pulled bodies, force on each in N)."""
         if self.pull is None:
             return (), 0.0
-        self.pull.advance(self.time, self._pull_height()[0], self.payload_held)
+        self.pull.advance(self.time, self._pull_height()[0], lambda: self.payload_held)
         if not self.pull.force:
             return (), 0.0
         return self.pull.bodies, self.pull.force / len(self.pull.bodies)

@@ -109,18 +109,25 @@ def test_pull_state_ramps_and_stops_at_the_slip():
     """The pull is 0 before t_start, rate (t - t_start) after, and once the payload has moved ``slip`` down relative
     to the base the pull-out force is the pull of the step that moved it and the pull stops."""
     p = Pull(PullTest(t_start=1.0, rate=2.0, slip=2e-3), bodies=[None])
-    p.advance(0.5, 0.0, held=True)
+    asked = []
+
+    def held():
+        asked.append(1)
+        return True
+
+    p.advance(0.5, 0.0, held=held)
     assert p.force == 0.0 and not p.started
-    p.advance(1.0, -0.010, held=True)                          # reference height at the start
+    p.advance(1.0, -0.010, held=held)                          # reference height at the start
     assert p.force == 0.0 and p.started
-    p.advance(1.25, -0.0105, held=True)
+    p.advance(1.25, -0.0105, held=held)
     assert p.force == pytest.approx(0.5)
-    p.advance(1.5, -0.0119, held=True)                         # 1.9 mm: still held
+    p.advance(1.5, -0.0119, held=held)                         # 1.9 mm: still held
     assert p.force == pytest.approx(1.0) and p.pull_out is None
-    p.advance(1.6, -0.0121, held=True)                         # 2.1 mm: pulled out at the last step's pull
+    p.advance(1.6, -0.0121, held=held)                         # 2.1 mm: pulled out at the last step's pull
     assert p.pull_out == pytest.approx(1.0) and p.force == 0.0
-    p.advance(2.0, -0.05, held=True)
+    p.advance(2.0, -0.05, held=held)
     assert p.force == 0.0 and p.pull_out == pytest.approx(1.0)
+    assert len(asked) == 1                                      # held: asked at the start only
 
 
 def test_a_payload_not_held_when_the_pull_starts_pulls_out_at_zero():
