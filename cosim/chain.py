@@ -137,9 +137,11 @@ def plant_block(scene, fmus):
 
 
 def run_chain(scene, fmus, bench=None, firmware_config=None, faults=(), log_path=None):
-    """Run a CAN scene's chain to ``scene.duration``; raises NumericalError if the plant's integration fails."""
+    """Run a CAN scene's chain to ``scene.duration`` (or to its pull-out, ``[pull] end_at_pull_out``); raises
+    NumericalError if the plant's integration fails."""
     from cosim.can_scene import FIRMWARE_STATE, CanBlocks
     from cosim.master import Diagram, Master, MasterSettings
+    from cosim.run import pull_out_ends
     from cosim.simhal import VALVE_INPUTS
 
     diagram = Diagram()
@@ -154,7 +156,7 @@ def run_chain(scene, fmus, bench=None, firmware_config=None, faults=(), log_path
     settings = MasterSettings(step=scene.macro_step, stop_time=scene.duration, record=record,
                               gauss_seidel_order=tuple(order))
     try:
-        result = Master(diagram, settings).run()
+        result = Master(diagram, settings).run(until=pull_out_ends(scene, plant))
     except PlantNumericalError as exc:
         raise NumericalError(f"{scene.path}: {exc}") from exc
     finally:

@@ -195,12 +195,14 @@ def pymunk_estimate(scene, t, columns, summary, simulate):
     closed = summary["snap"].get("t_closed_s")
     if closed is not None:
         window = max(window, closed + 0.01)
-    # a whole number of communication steps, as the master needs (exact decimal fractions)
-    window = min(float(math.ceil(window / scene.macro_step - 1e-9) * exact(scene.macro_step)), scene.duration)
+    # a whole number of communication steps, as the master needs (exact decimal fractions), within the run: it may
+    # have ended before duration_s, at its pull-out ([pull] end_at_pull_out), and the twin runs its whole window
+    window = min(float(math.ceil(window / scene.macro_step - 1e-9) * exact(scene.macro_step)), float(t[-1]))
     chain = replace(scene.chain, step_safety=scene.chain.step_safety / 2.0,
                     dt=None if scene.chain.dt is None else scene.chain.dt / 2.0)
     numerics = replace(scene.numerics, coupling_step=scene.numerics.coupling_step / 2.0)
-    twin_scene = replace(scene, chain=chain, duration=window, error_estimate=False)
+    pull = None if scene.pull is None else replace(scene.pull, end_run=False)
+    twin_scene = replace(scene, chain=chain, duration=window, error_estimate=False, pull=pull)
     cpu0, wall0 = time.process_time(), time.perf_counter()
     t2, columns2, summary2 = simulate(twin_scene, numerics)
     n = len(t2)

@@ -532,17 +532,18 @@ class Master:
             self._numeric = (len(row), pick)
         return self._numeric[1](row)
 
-    def run(self, recorder=None):
+    def run(self, recorder=None, until=None):
         """Initialize, step to the stop time, terminate; return a :class:`MasterResult`.
 
         ``recorder`` (``cosim.recorder``; default: in memory) receives every accepted communication point's row and
-        decides what the result keeps."""
+        decides what the result keeps. ``until``: a condition run after every step; the run ends at the first step
+        after which it holds, if that comes before the stop time."""
         if self.n_stop is None:
             raise ConfigError("run() needs MasterSettings.stop_time; an open-ended master is stepped with "
                               "advance_to / advance_until")
         try:
             self.initialize(recorder)
-            self._advance(self.n_stop, None)
+            self._advance(self.n_stop, until)
         except BaseException:
             if self._recorder is not None:
                 self._recorder.abort()

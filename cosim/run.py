@@ -225,7 +225,7 @@ def _simulate(scene, numerics, progress, label, can_log=None, recorder=None, the
         except ConfigError as exc:
             raise SceneError(f"{scene.path}: record: {exc}") from None
         collector.simulation_starts()
-        result = master.run(recorder)
+        result = master.run(recorder, until=pull_out_ends(scene, plant))
         stats = plant.statistics()
         if can_blocks is not None:
             can_summary = can_blocks.summary(scene.can.log)
@@ -244,6 +244,14 @@ def _simulate(scene, numerics, progress, label, can_log=None, recorder=None, the
     plot = getattr(recorder, "plot", None)
     plot = None if plot is None else (plot[0], _columns(layout, plot[1]))
     return result.time, columns, wall, cpu, stats, can_summary, plot
+
+
+def pull_out_ends(scene, plant):
+    """The condition that ends a run at its pull-out (``[pull] end_at_pull_out``), or None: the plant's own output,
+    in process or through the FMU's interface."""
+    if getattr(scene, "pull", None) is None or not scene.pull.end_run:
+        return None
+    return lambda: bool(plant.get_output("payload_pulled_out"))
 
 
 def _layout(diagram, record):

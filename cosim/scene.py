@@ -177,6 +177,7 @@ PULL_KEYS = {   # pymunk fingers only (plant_models.payload.PullTest): the paper
     "t_start_s": _num("t_start", 1.0, 0.0, 3600.0),
     "rate_N_per_s": _num("rate", 1.0, 0.0, 1000.0, lo_open=True),
     "slip_mm": _num("slip", 1e-3, 0.0, 1000.0, lo_open=True),
+    "end_at_pull_out": Key("end_run", bool),
 }
 DESCEND_KEYS = {  # pymunk fingers only (plant_models.payload.Descend)
     "t_start_s": _num("t_start", 1.0, 0.0, 3600.0),
@@ -745,6 +746,9 @@ RULES = (
     "`inner_diameter_mm` is below its `diameter_mm`; `[chain].segments` is even.",
     "`[chain]`, `[table]`, `[lift]` and `[payload].kind` etc. need `finger = 'pymunk'`; `plant = 'fmu'` takes no "
     "pymunk payload, table or lift; `[bench]` needs `[can]`, which drives the valves instead of `[[commands]]`.",
+    "`[pull].end_at_pull_out = true` ends the run at the pull-out, as a bench test ends once the gauge has read "
+    "(`summary.hold.run_ended_at_pull_out`; the time series and `run.sim_time_s` stop there); by default the run "
+    "goes on to `duration_s`.",
     "Every error is one line: `FILE: KEY = VALUE: what is allowed`, with VALUE as written in the file.",
 )
 

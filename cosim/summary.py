@@ -161,7 +161,10 @@ def pull_section(scene, t, col):
     if getattr(scene, "pull", None) is None:
         return {}
     from plant_models.grasp import pull_summary
-    return pull_summary(t, col["payload_pull"], col["payload_pulled_out"], scene.pull.t_start)
+    pull = pull_summary(t, col["payload_pull"], col["payload_pulled_out"], scene.pull.t_start)
+    if scene.pull.end_run:
+        pull["run_ended_at_pull_out"] = pull["pulled_out"]      # [pull] end_at_pull_out: the gauge has read
+    return pull
 
 
 def fabric_section(scene, t, col):

@@ -113,4 +113,5 @@ def test_fabric_pick_lifts_the_top_sheet_only(run_scene):
     assert f["sheets"] == 3 and f["sheets_lifted"] == 1 and f["top_sheet_only"] is True
     assert 0.5 <= f["pull_out_N"] <= 1.3
     assert f["pull_out_N"] == s["hold"]["pull_out_N"]
+    assert s["hold"]["run_ended_at_pull_out"] is True and s["run"]["sim_time_s"] == s["hold"]["t_pull_out_s"]
     assert s["payload"] is None                                   # the fabric reports in summary.fabric only

@@ -177,11 +177,14 @@ class PullTest:
     t_start: float = 0.0
     rate: float = 2.0                # N/s (assumed: a hand-pulled gauge; quasi-static, 1-2 s to the paper's forces)
     slip: float = 2e-3               # m (assumed: beyond the elastic give of the grasp, a distinct slide)
+    end_run: bool = False            # the run ends at the pull-out, as a bench test does once the gauge has read
 
     def validate(self):
         if not (self.t_start >= 0.0 and self.rate > 0.0 and self.slip > 0.0):
             raise ModelConfigError(f"pull: t_start = {self.t_start} s, rate = {self.rate} N/s, slip = {self.slip} m:"
                                    f" need t_start >= 0, rate > 0 and slip > 0")
+        if not isinstance(self.end_run, bool):
+            raise ModelConfigError(f"pull: end_run = {self.end_run!r}: must be true or false")
         return self
 
 

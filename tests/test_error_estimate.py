@@ -140,3 +140,24 @@ def test_an_estimate_that_fails_while_the_plot_is_drawn_leaves_no_results(demo, 
     assert done.returncode == 3, done.stderr
     assert "the error estimate's twin run failed" in done.stderr and "Traceback" not in done.stderr
     assert not (tmp_path / "out").exists() and list(tmp_path.iterdir()) == []
+
+
+def test_a_pymunk_twin_stays_within_a_run_that_ended_at_its_pull_out():
+    """A run that ended at its pull-out ([pull] end_at_pull_out) before the twin's window would have ended: the twin
+    runs to the run's end, and right through its own pull-out (the two are compared point by point)."""
+    import numpy as np
+
+    from cosim.error_estimate import pymunk_estimate
+
+    scene = load_scene(ROOT / "scenes" / "rigid_hold_coin.toml", overrides={"duration_s": 9.0})
+    assert scene.pull.end_run
+    t = np.round(np.arange(0.0, 1.2015, scene.macro_step), 12)       # ended at 1.201 s, before the 1.35 s window
+    columns = {"finger_gap": ("m", np.zeros_like(t))}
+    twins = []
+
+    def simulate(twin, numerics):
+        twins.append(twin)
+        n = round(twin.duration / twin.macro_step) + 1
+        return t[:n], {"finger_gap": ("m", np.zeros(n))}, {"snap": {}}
+    pymunk_estimate(scene, t, columns, {"snap": {"t_closed_s": None}}, simulate)
+    assert twins[0].duration == pytest.approx(1.201) and twins[0].pull.end_run is False

@@ -1,7 +1,9 @@
 """Payloads between the pymunk fingers: the real tape roll, a roll the planar pair can hold, the pull-out test."""
 
 from dataclasses import replace
+from pathlib import Path
 
+import numpy as np
 import pytest
 
 from plant_models.errors import ModelConfigError
@@ -128,6 +130,29 @@ def test_pull_state_ramps_and_stops_at_the_slip():
     p.advance(2.0, -0.05, held=held)
     assert p.force == 0.0 and p.pull_out == pytest.approx(1.0)
     assert len(asked) == 1                                      # held: asked at the start only
+
+
+def test_a_pull_that_ends_the_run_ends_it_at_the_pull_out_and_changes_nothing_before():
+    """[pull] end_at_pull_out (the rigid-hold scenes set it): the run stops at the first point where the payload
+    counts as pulled out. Up to there it is the run that goes on to duration_s, bit for bit, with the same pull
+    figures; the summary says the run ended there, and the CLI's line says so."""
+    from cosim.commands.run import describe
+    from cosim.run import run_scene
+    from cosim.scene import load_scene
+
+    path = Path(__file__).resolve().parents[1] / "scenes" / "rigid_hold_coin.toml"
+    ended = run_scene(load_scene(path, overrides={"duration_s": 1.5}), progress=False)
+    full = run_scene(load_scene(path, overrides={"duration_s": 1.5, "pull.end_at_pull_out": False}), progress=False)
+    hold, whole = ended.summary["hold"], full.summary["hold"]
+    assert hold["run_ended_at_pull_out"] is True and "run_ended_at_pull_out" not in whole
+    assert ended.time[-1] == hold["t_pull_out_s"] == whole["t_pull_out_s"] < full.time[-1] == 1.5
+    assert ended.summary["run"]["sim_time_s"] == hold["t_pull_out_s"]
+    n = len(ended.time)
+    np.testing.assert_array_equal(ended.time, full.time[:n])
+    for name, (_, values) in ended.columns.items():
+        np.testing.assert_array_equal(values, full.columns[name][1][:n], err_msg=name)
+    assert {k: hold[k] for k in whole if k.startswith("pull")} == {k: whole[k] for k in whole if k.startswith("pull")}
+    assert "where the run ends" in describe(ended.summary) and "where the run ends" not in describe(full.summary)
 
 
 def test_a_payload_not_held_when_the_pull_starts_pulls_out_at_zero():

@@ -84,6 +84,9 @@ def describe(summary):
     if payload and payload.get("held") is not None:
         parts.append(f"{payload['mass_g']:g} g payload {'held' if payload['held'] else 'not held'}"
                      + (f" (slip {payload['slip_mm']:.2f} mm)" if payload.get("slip_mm") is not None else ""))
+    hold = summary.get("hold") or {}
+    if hold.get("run_ended_at_pull_out"):
+        parts.append(f"pulled out at {hold['pull_out_N']:.2f} N, where the run ends")
     return "; ".join(parts)
 
 
