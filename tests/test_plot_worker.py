@@ -25,7 +25,7 @@ SCRIPT = textwrap.dedent("""
         worker.prepare(["finger_gap"], (0.0, 0.1))
     elif sys.argv[2] == "misannounced":           # a layout the run then does not record: drawn afresh
         worker.prepare(["chamber_pressure", "finger_gap"], (0.0, 0.1))
-    if sys.argv[2] != "single":
+    if sys.argv[2] in ("announced", "misannounced"):
         import time
         time.sleep(1.0)                          # the child lays the figure out and draws it ahead meanwhile
     worker.draw(sys.argv[1], result)
