@@ -8,7 +8,9 @@ factor of the whole run (``sim_time_s / wall``), and this checkout's own breakdo
 (``startup_s``, ``simulate_s``, ``error_estimate_s``, ``output_s``) with the simulation plus error estimate as a
 factor of real time, best and median of the runs. For the demo, the same figure with ``--no-plot`` too: the plot
 worker imports matplotlib on the same two cores while the run and its twin simulate. Each absolute target is read
-on the median (the whole run's and the simulation's), the suite on its one run.
+on the median (the whole run's and the simulation's), the suite on the median of its ``--suite-pairs`` pairs of
+whole suites (baseline and this checkout, the order alternating from pair to pair), each with its wall time and
+the CPU time of every process it ran (the machine's other tenants move the first more than the second).
 
 The simulation plus error estimate is also timed side by side, in process: ``run_scene(scene)`` in a fresh
 interpreter of each tree (what a script or a tuning loop waits for on its first run: the plant's building, the
@@ -237,12 +239,15 @@ def report_scene(m, baseline):
 
 
 def suite_time(tree):
-    """(wall s, pytest's last line) of the tree's whole test suite, as README runs it."""
+    """(wall s, CPU s, pytest's last line) of the tree's whole test suite, as README runs it; the CPU time is that
+    of every process it ran and reaped (``RUSAGE_CHILDREN``: pytest, its workers, what the tests started)."""
     env = user_env(tree)
+    cpu0 = _children_cpu()
     start = time.perf_counter()
     done = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider"], cwd=str(tree), env=env,
                           capture_output=True, text=True, timeout=7200)
     wall = time.perf_counter() - start
+    cpu = _children_cpu() - cpu0
     lines = done.stdout.strip().splitlines()
     for line in lines:
         if line.startswith("FAILED "):
@@ -252,7 +257,30 @@ def suite_time(tree):
         with os.fdopen(fd, "w") as f:
             f.write(done.stdout + "\n--- stderr ---\n" + done.stderr)
         print(f"  {tree.name}: the suite's whole output is in {path}", flush=True)
-    return wall, lines[-1].strip("= ") if lines else f"exit {done.returncode}"
+    return wall, cpu, lines[-1].strip("= ") if lines else f"exit {done.returncode}"
+
+
+def _children_cpu():
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def suite_pairs(trees, pairs, say):
+    """Both trees' suites ``pairs`` times, the order alternating; prints each pair; returns the medians
+    {name: (wall s, CPU s)} and the last run's pytest line of each."""
+    runs = {name: [] for name in trees}
+    for k in range(pairs):
+        order = list(trees) if k % 2 == 0 else list(trees)[::-1]
+        for name in order:
+            runs[name].append(suite_time(trees[name]))
+        (bw, bc, _), (tw, tc, _) = runs["baseline"][-1], runs["this"][-1]
+        say(f"  suite pair {k + 1} ({' then '.join(order)}): baseline {bw:.0f} s (CPU {bc:.0f} s), this {tw:.0f} s "
+            f"(CPU {tc:.0f} s); speed-up {bw / tw:.2f}x wall, {bc / tc:.2f}x CPU")
+    medians = {name: (statistics.median(r[0] for r in rs), statistics.median(r[1] for r in rs))
+               for name, rs in runs.items()}
+    return medians, {name: rs[-1][2] for name, rs in runs.items()}
 
 
 def write_docs(block):
@@ -273,6 +301,8 @@ def main():
     ap.add_argument("--scenes", nargs="+", default=list(SCENES))
     ap.add_argument("--no-kernel", action="store_true", help="skip the compiled-against-Python kernel ratio")
     ap.add_argument("--suite", action="store_true", help="also time both trees' whole test suites (long)")
+    ap.add_argument("--suite-pairs", type=int, default=1, metavar="N",
+                    help="with --suite: N pairs of suites, the order alternating; the median is read (default 1)")
     ap.add_argument("--write-docs", action="store_true", help="write the table into docs/numerics.md")
     args = ap.parse_args()
     out, rows = [], []
@@ -303,16 +333,17 @@ def main():
                 f"{python / compiled:.1f}x (target >= 20x)")
         suite_row = f"| test suite | - | - | - | - | - | - | - | <= {TARGET_SUITE:g} s | not measured (--suite) | - |"
         if args.suite:
-            suites = {name: suite_time(tree) for name, tree in trees.items()}
-            walls = {name: wall for name, (wall, _) in suites.items()}
+            say()
+            medians, last = suite_pairs(trees, args.suite_pairs, say)
+            walls = {name: wall for name, (wall, _) in medians.items()}
+            cpus = {name: cpu for name, (_, cpu) in medians.items()}
             mine = walls["this"]
             speed_up = verdict(walls["baseline"] / mine, needed(TODAY_SUITE, TARGET_SUITE))
-            say()
-            say(f"test suite: baseline {walls['baseline']:.0f} s ({suites['baseline'][1]}), this "
-                f"{mine:.0f} s ({suites['this'][1]}); ratio this / baseline "
-                f"{mine / walls['baseline']:.2f} (target <= {TARGET_SUITE:g} s on a quiet machine: "
-                f"{met(mine <= TARGET_SUITE)}; "
-                f"as a speed-up over the baseline: {speed_up})")
+            say(f"test suite, median of {args.suite_pairs} pair(s): baseline {walls['baseline']:.0f} s "
+                f"(CPU {cpus['baseline']:.0f} s; {last['baseline']}), this {mine:.0f} s (CPU {cpus['this']:.0f} s; "
+                f"{last['this']}); ratio this / baseline {mine / walls['baseline']:.2f} wall, "
+                f"{cpus['this'] / cpus['baseline']:.2f} CPU (target <= {TARGET_SUITE:g} s on a quiet machine: "
+                f"{met(mine <= TARGET_SUITE)}; as a speed-up over the baseline: {speed_up})")
             suite_row = (f"| test suite | - | {walls['baseline']:.0f} | {mine:.0f} | {walls['baseline'] / mine:.2f}x "
                          f"| - | - | - | <= {TARGET_SUITE:g} s | {mine:.0f} s: {met(mine <= TARGET_SUITE)} | "
                          f"{speed_up} |")
