@@ -440,6 +440,19 @@ def test_advance_until_stops_after_the_first_step_at_which_the_condition_holds(o
         master.terminate()
 
 
+def test_run_until_ends_at_the_first_step_at_which_the_condition_holds(oscillator_fmu):
+    """run(until=...) is the run to the stop time cut at advance_until's step: the same points up to there."""
+    settings = MasterSettings(step=1e-3, stop_time=0.5, record=("osc.position",))
+    whole = Master(feedback_diagram(oscillator_fmu), settings).run()["osc.position"]
+    master = Master(feedback_diagram(oscillator_fmu), settings)
+    osc = master.diagram.blocks["osc"]
+    cut = master.run(until=lambda: osc.get_output("position") < 0.0)
+    first = int(np.argmax(whole < 0.0))
+    assert whole[first] < 0.0 and len(cut["osc.position"]) == first + 1 < len(whole)
+    np.testing.assert_array_equal(cut["osc.position"], whole[:first + 1])
+    assert cut.time[-1] == pytest.approx(first * 1e-3, abs=1e-12)
+
+
 def test_advance_to_lands_on_the_grid_and_refuses_to_pass_the_stop(oscillator_fmu):
     master = Master(step_force_diagram(oscillator_fmu), MasterSettings(step=1e-3, stop_time=0.05))
     master.initialize()
