@@ -269,7 +269,8 @@ def _children_cpu():
 
 def suite_pairs(trees, pairs, say):
     """Both trees' suites ``pairs`` times, the order alternating; prints each pair; returns the medians
-    {name: (wall s, CPU s)} and the last run's pytest line of each."""
+    {name: (wall s, CPU s)}, the median of the pairs' wall speed-ups (each pair ran in one spell of the host) and the
+    last run's pytest line of each."""
     runs = {name: [] for name in trees}
     for k in range(pairs):
         order = list(trees) if k % 2 == 0 else list(trees)[::-1]
@@ -280,7 +281,8 @@ def suite_pairs(trees, pairs, say):
             f"(CPU {tc:.0f} s); speed-up {bw / tw:.2f}x wall, {bc / tc:.2f}x CPU")
     medians = {name: (statistics.median(r[0] for r in rs), statistics.median(r[1] for r in rs))
                for name, rs in runs.items()}
-    return medians, {name: rs[-1][2] for name, rs in runs.items()}
+    speed_up = statistics.median(b[0] / t[0] for b, t in zip(runs["baseline"], runs["this"]))
+    return medians, speed_up, {name: rs[-1][2] for name, rs in runs.items()}
 
 
 def write_docs(block):
@@ -334,17 +336,17 @@ def main():
         suite_row = f"| test suite | - | - | - | - | - | - | - | <= {TARGET_SUITE:g} s | not measured (--suite) | - |"
         if args.suite:
             say()
-            medians, last = suite_pairs(trees, args.suite_pairs, say)
+            medians, pair_speed_up, last = suite_pairs(trees, args.suite_pairs, say)
             walls = {name: wall for name, (wall, _) in medians.items()}
             cpus = {name: cpu for name, (_, cpu) in medians.items()}
             mine = walls["this"]
-            speed_up = verdict(walls["baseline"] / mine, needed(TODAY_SUITE, TARGET_SUITE))
-            say(f"test suite, median of {args.suite_pairs} pair(s): baseline {walls['baseline']:.0f} s "
+            speed_up = verdict(pair_speed_up, needed(TODAY_SUITE, TARGET_SUITE))
+            say(f"test suite, medians of {args.suite_pairs} pair(s): baseline {walls['baseline']:.0f} s "
                 f"(CPU {cpus['baseline']:.0f} s; {last['baseline']}), this {mine:.0f} s (CPU {cpus['this']:.0f} s; "
-                f"{last['this']}); ratio this / baseline {mine / walls['baseline']:.2f} wall, "
-                f"{cpus['this'] / cpus['baseline']:.2f} CPU (target <= {TARGET_SUITE:g} s on a quiet machine: "
-                f"{met(mine <= TARGET_SUITE)}; as a speed-up over the baseline: {speed_up})")
-            suite_row = (f"| test suite | - | {walls['baseline']:.0f} | {mine:.0f} | {walls['baseline'] / mine:.2f}x "
+                f"{last['this']}); the pairs' median speed-up {pair_speed_up:.2f}x wall (target <= "
+                f"{TARGET_SUITE:g} s on a quiet machine: {met(mine <= TARGET_SUITE)}; as a speed-up over the "
+                f"baseline: {speed_up})")
+            suite_row = (f"| test suite | - | {walls['baseline']:.0f} | {mine:.0f} | {pair_speed_up:.2f}x "
                          f"| - | - | - | <= {TARGET_SUITE:g} s | {mine:.0f} s: {met(mine <= TARGET_SUITE)} | "
                          f"{speed_up} |")
         say(f"load average {os.getloadavg()[0]:.2f} at the end")
