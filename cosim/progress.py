@@ -30,13 +30,14 @@ class Progress(Portless):
     """Reports simulated time against ``duration`` (s) on ``stream``; ``mode`` "bar" or "lines".
 
     ``recorder``: the run's recorder (``cosim.recorder``), for the output's size; ``then``: what follows this pass,
-    e.g. "then the error check, about 2x as long", appended to the time estimate.
+    e.g. "then the error check, about 2x as long", appended to the time estimate; ``ends``: when the run may end
+    before ``duration``, e.g. "at the pull-out": the size and the time estimate are then upper bounds, and say so.
     """
 
-    def __init__(self, duration, label, mode="bar", stream=None, recorder=None, then=""):
+    def __init__(self, duration, label, mode="bar", stream=None, recorder=None, then="", ends=""):
         self.duration, self.label, self.mode = duration, label, mode
         self.stream = stream or sys.stderr
-        self.recorder, self.then = recorder, then
+        self.recorder, self.then, self.ends = recorder, then, ends
         self.interval = BAR_INTERVAL_S if mode == "bar" else LINE_INTERVAL_S
         self.width = max(10, shutil.get_terminal_size().columns - len(label) - 40)
         self.start = self._last = time.perf_counter()
@@ -63,7 +64,8 @@ class Progress(Portless):
         points = getattr(rec, "expected", None)
         size = getattr(rec, "expected_bytes", lambda: None)()
         if points and size and size > LARGE_OUTPUT_BYTES:
-            self._say(f"{self.label}: {self.duration:g} s simulated, {points:,} points; "
+            at_most = f" at most (the run ends {self.ends})" if self.ends else ""
+            self._say(f"{self.label}: {self.duration:g} s simulated{at_most}, {points:,} points; "
                       f"timeseries.csv about {_bytes(size)}")
 
     def _rate(self, t, now):
@@ -75,8 +77,9 @@ class Progress(Portless):
         rate = self._rate(t, now)
         total = now - self.start + (self.duration - t) / rate
         if total > LONG_RUN_S:
+            sooner = f", less if the run ends {self.ends} first" if self.ends else ""
             self._say(f"{self.label}: about {_duration(total)} for {self.duration:g} s simulated "
-                      f"({rate:.3g} x real time so far){'; ' + self.then if self.then else ''}")
+                      f"({rate:.3g} x real time so far){sooner}{'; ' + self.then if self.then else ''}")
 
     def _draw(self, t, now):
         elapsed = now - self.start

@@ -200,7 +200,8 @@ def _simulate(scene, numerics, progress, label, can_log=None, recorder=None, the
         source = "schedule"
     bar = None
     if progress:
-        bar = Progress(scene.duration, label, progress, recorder=recorder, then=then)
+        bar = Progress(scene.duration, label, progress, recorder=recorder, then=then,
+                       ends="at the pull-out" if ends_at_pull_out(scene) else "")
         diagram.add(PythonBlock("progress", bar))
         order = order and order + ["progress"]
     absent = absent_signals(scene)
@@ -246,10 +247,15 @@ def _simulate(scene, numerics, progress, label, can_log=None, recorder=None, the
     return result.time, columns, wall, cpu, stats, can_summary, plot
 
 
+def ends_at_pull_out(scene):
+    """Whether the scene's run ends at its pull-out (``[pull] end_at_pull_out``)."""
+    return getattr(scene, "pull", None) is not None and scene.pull.end_run
+
+
 def pull_out_ends(scene, plant):
-    """The condition that ends a run at its pull-out (``[pull] end_at_pull_out``), or None: the plant's own output,
-    in process or through the FMU's interface."""
-    if getattr(scene, "pull", None) is None or not scene.pull.end_run:
+    """The condition that ends a run at its pull-out, or None: the plant's own output, in process or through the
+    FMU's interface."""
+    if not ends_at_pull_out(scene):
         return None
     return lambda: bool(plant.get_output("payload_pulled_out"))
 

@@ -185,13 +185,13 @@ class BigRecorder:
         return 2.4e9
 
 
-def drive(mode, duration, rate, wall, monkeypatch, recorder=None, then="", first_step_s=None):
+def drive(mode, duration, rate, wall, monkeypatch, recorder=None, then="", first_step_s=None, ends=""):
     """Step a Progress for ``wall`` s of wall time at ``rate`` simulated s per wall s; return what it printed.
     ``first_step_s``: the first step's wall time instead (the kernels compiling)."""
     clock = Clock()
     monkeypatch.setattr(progress_mod.time, "perf_counter", clock)
     stream = io.StringIO()
-    bar = progress_mod.Progress(duration, "run", mode, stream=stream, recorder=recorder, then=then)
+    bar = progress_mod.Progress(duration, "run", mode, stream=stream, recorder=recorder, then=then, ends=ends)
     dt = 0.05
     for k in range(int(wall / dt)):
         clock.now += first_step_s if k == 0 and first_step_s else dt
@@ -209,6 +209,16 @@ def test_off_a_terminal_a_line_every_few_seconds_and_the_cost_up_front(monkeypat
     assert len(progress) == int(21.0 / progress_mod.LINE_INTERVAL_S)       # every LINE_INTERVAL_S, no more
     assert progress[0].startswith("run: 10.100/3600 sim s (0.3 %), 5 s elapsed, about 29.9 min left")
     assert "\r" not in text
+
+
+def test_a_run_that_may_end_early_says_its_cost_is_an_upper_bound(monkeypatch):
+    """A scene that ends at its pull-out ([pull] end_at_pull_out) may stop long before duration_s: its size and
+    time estimate are the most it can cost, and say so."""
+    lines = drive("lines", 3600.0, 2.0, 3.0, monkeypatch, BigRecorder(), ends="at the pull-out").splitlines()
+    assert lines[0] == ("run: 3600 s simulated at most (the run ends at the pull-out), 7,200,001 points; "
+                        "timeseries.csv about 2.4 GB")
+    assert lines[1] == ("run: about 30.0 min for 3600 s simulated (2 x real time so far), less if the run ends at "
+                        "the pull-out first")
 
 
 def test_the_kernels_compiling_in_the_first_step_do_not_enter_the_rate(monkeypatch):
