@@ -58,8 +58,8 @@ def needed(today, target):
     return today / target
 
 
-def verdict(measured, need):
-    return f"{measured:.2f}x against {need:.2f}x needed: {'met' if measured >= need else 'not met'}"
+def verdict(measured, need, detail=""):
+    return f"{measured:.2f}x against {need:.2f}x needed{detail}: {'met' if measured >= need else 'not met'}"
 
 
 def unpack(rev, into):
@@ -269,8 +269,8 @@ def _children_cpu():
 
 def suite_pairs(trees, pairs, say):
     """Both trees' suites ``pairs`` times, the order alternating; prints each pair; returns the medians
-    {name: (wall s, CPU s)}, the median of the pairs' wall speed-ups (each pair ran in one spell of the host) and the
-    last run's pytest line of each."""
+    {name: (wall s, CPU s)}, the pairs' wall speed-ups (each pair ran in one spell of the host) and the last run's
+    pytest line of each."""
     runs = {name: [] for name in trees}
     for k in range(pairs):
         order = list(trees) if k % 2 == 0 else list(trees)[::-1]
@@ -281,8 +281,16 @@ def suite_pairs(trees, pairs, say):
             f"(CPU {tc:.0f} s); speed-up {bw / tw:.2f}x wall, {bc / tc:.2f}x CPU")
     medians = {name: (statistics.median(r[0] for r in rs), statistics.median(r[1] for r in rs))
                for name, rs in runs.items()}
-    speed_up = statistics.median(b[0] / t[0] for b, t in zip(runs["baseline"], runs["this"]))
-    return medians, speed_up, {name: rs[-1][2] for name, rs in runs.items()}
+    speed_ups = [b[0] / t[0] for b, t in zip(runs["baseline"], runs["this"])]
+    return medians, speed_ups, {name: rs[-1][2] for name, rs in runs.items()}
+
+
+def pairs_verdict(speed_ups, need):
+    """The verdict on the median of the pairs' speed-ups, with their range and how many pairs reached ``need``: a
+    median just above the line with pairs on both sides of it is not a margin, and the reader should see that."""
+    reached = sum(s >= need for s in speed_ups)
+    spread = f" (pairs {min(speed_ups):.2f}-{max(speed_ups):.2f}x, {reached} of {len(speed_ups)} at or above it)"
+    return verdict(statistics.median(speed_ups), need, spread)
 
 
 def write_docs(block):
@@ -336,11 +344,12 @@ def main():
         suite_row = f"| test suite | - | - | - | - | - | - | - | <= {TARGET_SUITE:g} s | not measured (--suite) | - |"
         if args.suite:
             say()
-            medians, pair_speed_up, last = suite_pairs(trees, args.suite_pairs, say)
+            medians, pair_speed_ups, last = suite_pairs(trees, args.suite_pairs, say)
+            pair_speed_up = statistics.median(pair_speed_ups)
             walls = {name: wall for name, (wall, _) in medians.items()}
             cpus = {name: cpu for name, (_, cpu) in medians.items()}
             mine = walls["this"]
-            speed_up = verdict(pair_speed_up, needed(TODAY_SUITE, TARGET_SUITE))
+            speed_up = pairs_verdict(pair_speed_ups, needed(TODAY_SUITE, TARGET_SUITE))
             say(f"test suite, medians of {args.suite_pairs} pair(s): baseline {walls['baseline']:.0f} s "
                 f"(CPU {cpus['baseline']:.0f} s; {last['baseline']}), this {mine:.0f} s (CPU {cpus['this']:.0f} s; "
                 f"{last['this']}); the pairs' median speed-up {pair_speed_up:.2f}x wall (target <= "
