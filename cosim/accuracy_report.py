@@ -181,15 +181,13 @@ def _table(study, fr):
 
 def plot(path, study, fr):
     """accuracy.png: one log-log panel per error (error against wall time), fronts drawn, the default starred."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from cosim.plot import new_figure, save
 
     n = len(study.metrics)
     cols = 3 if n > 4 else 2
     rows = math.ceil(n / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 4.2 * rows), squeeze=False)
+    fig = new_figure(figsize=(5.2 * cols, 4.2 * rows))
+    axes = fig.subplots(rows, cols, squeeze=False)
     families = sorted({o.setting.family for o in study.outcomes})
     marker = dict(zip(families, "osD^v<>ph*"))
     for ax, m in zip(axes.flat, study.metrics):
@@ -232,8 +230,7 @@ def plot(path, study, fr):
     fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 5), fontsize=8, frameon=False)
     fig.suptitle(f"{study.scene.name}: error against wall time (work-precision), fronts marked")
     fig.tight_layout(rect=(0, 0.08 if rows > 1 else 0.14, 1, 0.96))
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save(fig, path)
 
 
 def _describe(scene):

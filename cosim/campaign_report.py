@@ -4,10 +4,7 @@ its scene.toml (what to replay), figures.json and plot.png."""
 import json
 import xml.etree.ElementTree as ET
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+from cosim.plot import new_figure, save
 
 
 def replay_command(name, out="out/replay"):
@@ -88,7 +85,8 @@ def case_plot(path, result):
         return
     t, s = run.time, run.signals
     payload = "payload_slip" in s
-    fig, axes = plt.subplots(4 if payload else 3, 1, sharex=True, figsize=(8, 8.5 if payload else 7))
+    fig = new_figure(figsize=(8, 8.5 if payload else 7))
+    axes = fig.subplots(4 if payload else 3, 1, sharex=True)
     axes[0].plot(t, s["chamber_pressure"] / 1e3, label="closing chamber")
     axes[0].plot(t, s["release_chamber_pressure"] / 1e3, label="release chamber")
     axes[0].set_ylabel("gauge pressure [kPa]")
@@ -110,5 +108,4 @@ def case_plot(path, result):
     verdict = "PASS" if result.passed else "FAIL"
     fig.suptitle(f"{result.case.name}: {verdict} - {result.case.title}", fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save(fig, path, dpi=100)

@@ -32,13 +32,20 @@ def panels(col):
     return names
 
 
+def new_figure(**kwargs):
+    """A Figure drawn by Agg, outside pyplot: the process's backend and a caller's own pyplot figures are left as
+    they are, and nothing global keeps the figure. ``kwargs``: Figure's (``figsize`` in inches, ``dpi``)."""
+    fig = Figure(**kwargs)
+    FigureCanvasAgg(fig)
+    return fig
+
+
 def warm_up():
     """Draw a small figure into memory: the font, the text-layout caches and the PNG encoder are loaded on first
     use, which the plot worker pays for this way while the run goes, not after it."""
     import io
 
-    fig = Figure(figsize=(3, 2))
-    FigureCanvasAgg(fig)
+    fig = new_figure(figsize=(3, 2))
     ax = fig.subplots()
     ax.plot([0.0, 1.0], [0.0, 1.0], label="warm-up")
     ax.set_ylabel("gauge pressure [kPa]")
@@ -54,9 +61,9 @@ def plot_run(path, result):
     save(figure(result), path)
 
 
-def save(fig, path):
-    """``fig`` as PNG to ``path`` (a file name or a binary file object)."""
-    fig.savefig(path, format="png", dpi=DPI, pil_kwargs={"compress_level": 3})    # zlib 3: a third of level 6's time, ~10 % larger
+def save(fig, path, dpi=DPI):
+    """``fig`` as PNG to ``path`` (a file name or a binary file object), ``dpi`` pixels per inch."""
+    fig.savefig(path, format="png", dpi=dpi, pil_kwargs={"compress_level": 3})    # zlib 3: a third of level 6's time, ~10 % larger
 
 
 def figure(result):
@@ -83,8 +90,7 @@ class RunFigure:
         self.signals = frozenset(signals)
         self.panels = panels(self.signals)
         self.height = 1.2 + 2.1 * len(self.panels)
-        self.fig = Figure(figsize=(10, self.height), dpi=DPI)
-        FigureCanvasAgg(self.fig)
+        self.fig = new_figure(figsize=(10, self.height), dpi=DPI)
         self.axes = self.fig.subplots(len(self.panels), 1, sharex=True, squeeze=False)[:, 0]
         self.traces = []                         # (line, signal, SI to the plotted unit)
         self._span = tuple(span)

@@ -45,17 +45,15 @@ def write_parquet(path, plan, rows):
 def plot(path, scene, plan, rows):
     """sweep.png: the snap's onset (colour, or y with one parameter) over the parameters, samples whose payload
     was not held (or that did not snap) marked, failed samples crossed."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from cosim.plot import new_figure, save
 
     ok = [r for r in rows if r.get("status") == "ok"]
     bad = [r for r in rows if r.get("status") != "ok"]
     payload = any(r.get("payload_held") is not None for r in ok)
     flag, flag_label = ("payload_held", "payload held") if payload else ("snap_triggered", "snapped")
     keys = [p.key for p in plan.params]
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.3))
+    fig = new_figure(figsize=(11, 4.3))
+    axes = fig.subplots(1, 2)
     onset = [(r["snap_t_start_s"] * 1e3) if r.get("snap_t_start_s") is not None else math.nan for r in ok]
     if len(keys) == 1:
         x = keys[0]
@@ -89,8 +87,7 @@ def plot(path, scene, plan, rows):
     what = "Monte Carlo" if plan.monte_carlo else "grid"
     fig.suptitle(f"{scene.name}: {len(rows)} samples ({what}), {len(ok)} ran, {len(bad)} failed")
     fig.tight_layout(rect=(0, 0.04, 1, 0.95))
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save(fig, path)
 
 
 def _cast(v, kind):

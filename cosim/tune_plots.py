@@ -2,16 +2,15 @@
 
 import math
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from cosim.plot import new_figure, save
 
 
 def step_plot(path, data, report):
     """Each co-simulated step (chamber pressure, kPa, against ms from the step) over the predicted response."""
-    fig, ax = plt.subplots(figsize=(8, 4.5))
+    fig = new_figure(figsize=(8, 4.5))
+    ax = fig.subplots()
     tp, yp = data["predicted"]
     step = data["step"]
     for k, (t, p, goal) in enumerate(data["responses"]):
@@ -30,8 +29,7 @@ def step_plot(path, data, report):
     ax.set_xlim(0, min(200.0, tp[-1] * 1e3))
     ax.legend(loc="lower right", fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save(fig, path)
 
 
 def bode_plot(path, result):
@@ -44,7 +42,8 @@ def bode_plot(path, result):
     mag, phase, _ = control.frequency_response(result.loop, w)
     mag, phase = np.asarray(mag).ravel(), np.degrees(np.unwrap(np.asarray(phase).ravel()))
     gm, pm, w_pc, w_gc = control.margin(result.loop)
-    fig, (a1, a2) = plt.subplots(2, 1, sharex=True, figsize=(8, 6))
+    fig = new_figure(figsize=(8, 6))
+    a1, a2 = fig.subplots(2, 1, sharex=True)
     a1.semilogx(w, 20 * np.log10(mag))
     a1.axhline(0, color="gray", lw=0.6)
     a1.axvline(w_gc, color="tab:green", ls=":", label=f"crossover {w_gc:.0f} rad/s")
@@ -76,5 +75,4 @@ def bode_plot(path, result):
     fig.suptitle(f"open loop of the firmware's PI pressure loop: kp = {result.kp:.3g} 1/Pa, ki = {result.ki:.3g} "
                  f"1/(Pa s)", fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save(fig, path)

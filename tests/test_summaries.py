@@ -144,3 +144,35 @@ def test_a_figure_laid_out_and_drawn_ahead_then_filled_has_the_same_pixels(tmp_p
     assert at_once.shape == ahead.shape and (at_once == ahead).all()
     with pytest.raises(ValueError, match="recorded"):
         RunFigure(["finger_gap"], (0.0, 0.3)).fill(result)
+
+
+CALLERS_PYPLOT = """
+import sys
+import matplotlib
+matplotlib.use("svg")                           # the caller's own choice, as a notebook or a script makes it
+import matplotlib.pyplot as plt
+mine = plt.figure()
+import numpy as np
+from cosim import accuracy_report, campaign_report, sweep_report, tune_plots
+t = np.linspace(0.0, 0.2, 50)
+data = {"predicted": (t, 1e4 * (1 - np.exp(-t / 0.02))), "step": 1e4,
+        "responses": [(t, 50e3 + 1e4 * (1 - np.exp(-t / 0.021)), 60e3)]}
+report = {"operating_point_kPa": 50.0, "comparison": {
+    k: {"cosim": 1.0, "predicted": 1.0} for k in ("overshoot_pct", "rise_time_ms")}}
+tune_plots.step_plot(sys.argv[1], data, report)
+print(matplotlib.get_backend(), plt.get_fignums() == [mine.number])
+"""
+
+
+def test_the_bench_plots_leave_a_callers_backend_and_pyplot_figures_alone(tmp_path):
+    # the report modules draw on Agg canvases of their own (cosim.plot.new_figure): importing them and drawing must not
+    # switch a caller's backend (they did, to Agg, on import) nor add to or close the caller's pyplot figures
+    import subprocess
+    import sys
+
+    png = tmp_path / "step.png"
+    done = subprocess.run([sys.executable, "-c", CALLERS_PYPLOT, str(png)], capture_output=True, text=True,
+                          cwd=ROOT, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["svg", "True"]
+    assert png.read_bytes()[:4] == b"\x89PNG"
