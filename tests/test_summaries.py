@@ -1,6 +1,8 @@
 """Summaries and plots say only what happened: every grasp and release, no pressures where there are no chambers,
 no empty panels, legends that cover no trace."""
 
+import subprocess
+import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -167,9 +169,6 @@ print(matplotlib.get_backend(), plt.get_fignums() == [mine.number])
 def test_the_bench_plots_leave_a_callers_backend_and_pyplot_figures_alone(tmp_path):
     # the report modules draw on Agg canvases of their own (cosim.plot.new_figure): importing them and drawing must not
     # switch a caller's backend (they did, to Agg, on import) nor add to or close the caller's pyplot figures
-    import subprocess
-    import sys
-
     png = tmp_path / "step.png"
     done = subprocess.run([sys.executable, "-c", CALLERS_PYPLOT, str(png)], capture_output=True, text=True,
                           cwd=ROOT, timeout=120)
