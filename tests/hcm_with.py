@@ -14,6 +14,11 @@ import importlib
 import sys
 
 
+def command(*constants):
+    """The command line that starts ``hcm`` with ``constants`` (``MODULE.NAME=VALUE``) set; append hcm's arguments."""
+    return [sys.executable, __file__, *constants, "--"]
+
+
 def main(argv):
     split = argv.index("--")
     for setting in argv[:split]:

@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from plant_models.jit import cache_root
+from tests import hcm_with
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -67,8 +68,8 @@ def _start_hour_run(tmp_path, *constants):
     before hcm starts (tests/hcm_with.py)."""
     (tmp_path / "notes.txt").write_bytes(b"mine")
     scene = _hour_scene(tmp_path)
-    hcm = [str(Path(__file__).with_name("hcm_with.py")), *constants, "--"] if constants else ["-m", "cosim.cli"]
-    proc = subprocess.Popen([sys.executable, *hcm, "run", str(scene), "--out", "out/hour"],
+    hcm = hcm_with.command(*constants) if constants else [sys.executable, "-m", "cosim.cli"]
+    proc = subprocess.Popen([*hcm, "run", str(scene), "--out", "out/hour"],
                             cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     return proc
 

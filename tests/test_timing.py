@@ -2,10 +2,13 @@
 
 import json
 import os
+import shlex
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+from tests import hcm_with
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAP = ROOT / "scenes" / "pneumatic_snap.toml"
@@ -29,15 +32,12 @@ def test_the_parts_add_up_and_the_whole_fits_inside_the_outer_clock(tmp_path):
     assert run["real_time_factor"] == run["sim_time_s"] / run["wall_time_s"]
 
 
-HCM_WITH = Path(__file__).with_name("hcm_with.py")
-
-
 def test_a_shell_that_execs_hcm_does_not_lend_it_its_own_start(tmp_path):
     # `bash -c '... && hcm run'` execs hcm in the shell's process: /proc's start time is the shell's, 2 s earlier.
     # hcm's own code with INTERPRETER_START_MAX_S at 1 s: the shell need not wait out the constant's 5 s
     out = tmp_path / "r"
-    run_hcm = (f"{sys.executable} {HCM_WITH} cosim.timing.INTERPRETER_START_MAX_S=1.0 -- "
-               f"run {SNAP} --out {out} --no-plot")
+    run_hcm = shlex.join(hcm_with.command("cosim.timing.INTERPRETER_START_MAX_S=1.0") +
+                         ["run", str(SNAP), "--out", str(out), "--no-plot"])
     outer, run = _timed(["bash", "-c", f"sleep 2; exec {run_hcm}"], out)
     assert outer > 2.0 and run["wall_time_s"] < outer - 1.5 and run["startup_s"] < 1.5
 
