@@ -428,13 +428,15 @@ VALGRIND_SCRIPT = textwrap.dedent("""
 
     fmu = sys.argv[1]
     md = read_model_description(fmu)
+    unzipdir = extract(fmu, tempfile.mkdtemp())
+    sys.path.insert(0, str(unzipdir) + "/resources")  # where pythonfmu's binary imports the slave from
+    import pythonfmu, plant_models.gripper    # the FMU's own plant (resources/), as its slave will import it
     children = {}
     for variant in sys.argv[2:]:
-        pid = os.fork()                         # the start-up so far (Python's, fmpy's, numpy's) is shared
-        if pid == 0:                            # an importing process of its own from here to its exit
-            unzipdir = extract(fmu, tempfile.mkdtemp())
+        pid = os.fork()                         # the start-up so far (Python's, fmpy's, numpy's, the plant's) is
+        if pid == 0:                            # shared; an importing process of its own from here to its exit
+            assert plant_models.gripper.__file__.startswith(str(unzipdir))
             if variant == "without the slave's fixes":
-                sys.path.insert(0, str(unzipdir) + "/resources")
                 import slave                    # the module pythonfmu then imports: constructor messages are
                 slave.GripperPlant._log = slave.GripperPlant.log   # queued at once, and nothing is released at exit
                 slave._release_pythonfmu_state_at_exit = lambda resources: None
@@ -443,7 +445,9 @@ VALGRIND_SCRIPT = textwrap.dedent("""
             s.freeInstance()
             sys.exit(0)                         # the interpreter's own exit: where the second error was
         children[variant] = pid
-    print(json.dumps({v: [pid, os.waitpid(pid, 0)[1]] for v, pid in children.items()}))
+    print(json.dumps({v: [pid, os.waitpid(pid, 0)[1]] for v, pid in children.items()}), flush=True)
+    # the children's exits are the ones checked; this process's own (2-3 s of CPU under valgrind) is skipped
+    os._exit(0)
 """)
 
 
@@ -468,8 +472,10 @@ def test_importing_process_makes_no_invalid_access_in_pythonfmus_binary(fmu, tmp
     # fresh-environment test in CI with "corrupted double-linked list"; valgrind reports both every time. The slave
     # holds the constructor's messages and releases the state at exit: valgrind then finds no error in the binary. The
     # same script with the slave's two fixes undone shows both (the check finds what it looks for). One process under
-    # valgrind starts and imports once, then forks a child per variant (its own instance, its own exit): about 6 s
-    # of CPU less than two processes each starting under valgrind.
+    # valgrind starts and imports once (fmpy, and the FMU's own plant from its resources/), then forks a child per
+    # variant (its own instance, its own exit), and skips its own exit: about 6 s of CPU less than two processes
+    # each starting under valgrind, and about 2.5 s less than importing the plant in each child and exiting the
+    # parent (seven alternating pairs of the script: 12.1-15.2 against 9.4-13.2 s).
     script = tmp_path / "instantiate_and_free.py"
     script.write_text(VALGRIND_SCRIPT)
     env = {**os.environ, "HCM_KERNEL": "python"}
