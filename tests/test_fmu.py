@@ -430,7 +430,7 @@ VALGRIND_SCRIPT = textwrap.dedent("""
     md = read_model_description(fmu)
     unzipdir = extract(fmu, tempfile.mkdtemp())
     sys.path.insert(0, str(unzipdir) + "/resources")  # where pythonfmu's binary imports the slave from
-    import pythonfmu, plant_models.gripper    # the FMU's own plant (resources/), as its slave will import it
+    import pythonfmu, plant_models.gripper    # what its slave imports: pythonfmu, and the FMU's own plant
     children = {}
     for variant in sys.argv[2:]:
         pid = os.fork()                         # the start-up so far (Python's, fmpy's, numpy's, the plant's) is
