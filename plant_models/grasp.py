@@ -53,20 +53,23 @@ def grasp_and_lift(ribbon: RibbonParams, chain: ChainParams, payload: PayloadPar
     fingers = PymunkFingers(ribbon, chain, payload=payload, table=protocol.table)
     h = protocol.outer_step
 
-    def run(duration, force):
+    def run(duration, push):
+        """``push()``: the push on each middle for the next outer step, N along +w. A push held over the step is
+        the units' law with no units and that motor force: the compiled sub-step loop, the same numbers as
+        ``step(h, lambda w, wd: push())`` without a Python call per sub-step."""
         for _ in range(max(1, round(duration / h))):
-            fingers.step(h, force)
+            fingers.step_units(h, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, motor_force=-push())
             if abs(fingers.slip) > protocol.slip_limit:
                 return                                 # dropped: the rest of the protocol cannot undo it
-    run(protocol.close_time, lambda w, wd: F_close)
+    run(protocol.close_time, lambda: F_close)
     t_release = fingers.time + protocol.release_time
-    run(protocol.release_time, lambda w, wd: F_close * max(0.0, t_release - fingers.time) / protocol.release_time)
-    run(protocol.settle_time, lambda w, wd: 0.0)
+    run(protocol.release_time, lambda: F_close * max(0.0, t_release - fingers.time) / protocol.release_time)
+    run(protocol.settle_time, lambda: 0.0)
     fingers.mark_slip_reference()
     fingers.lift(protocol.lift_speed)
-    run(protocol.lift_distance / protocol.lift_speed, lambda w, wd: 0.0)
+    run(protocol.lift_distance / protocol.lift_speed, lambda: 0.0)
     fingers.lift(0.0)
-    run(protocol.hold_time, lambda w, wd: 0.0)
+    run(protocol.hold_time, lambda: 0.0)
     slip = fingers.slip
     held = (not fingers.payload_on_table()) and abs(slip) < protocol.slip_limit
     return GraspResult(payload.mass * 1e3, bool(held), slip * 1e3, fingers.squeeze if held else 0.0,

@@ -50,6 +50,23 @@ def test_flat_ribbon_cannot_hold_even_the_holdable_roll():
     assert not r.held
 
 
+def test_the_protocols_push_through_the_compiled_loop_is_the_python_laws_run_bit_for_bit(monkeypatch):
+    # grasp_and_lift holds each phase's push over an outer step and passes it as step_units' motor force (the
+    # compiled sub-step loop); a Python law called every sub-step with the same push gives the same grasp, bit for bit
+    protocol = GraspProtocol(close_time=0.1, settle_time=0.05, lift_distance=0.005, hold_time=0.05)
+    compiled = grasp_and_lift(RIBBON_PNEUMATIC_DOME, ChainParams(), HOLDABLE, protocol)
+    pushes = []
+
+    def through_a_law(self, h, *units, motor_force):
+        assert not any(units)                                 # no bending unit: the push alone
+        pushes.append(-motor_force)
+        self.step(h, lambda w, wd: -motor_force)
+    monkeypatch.setattr(PymunkFingers, "step_units", through_a_law)
+    assert grasp_and_lift(RIBBON_PNEUMATIC_DOME, ChainParams(), HOLDABLE, protocol) == compiled
+    assert compiled.held and min(pushes) < 0.0 and 0.0 in pushes      # it closed, released, lifted and held
+    assert any(min(pushes) < p < 0.0 for p in pushes)                  # through the release ramp
+
+
 def test_capacity_bisection_brackets_held_and_dropped():
     tol = 0.5
     cap, trials = capacity(RIBBON_PNEUMATIC_DOME, ChainParams(), HOLDABLE, SHORT, m_low=0.03, m_high=3.0,
