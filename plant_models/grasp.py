@@ -6,7 +6,9 @@ for ``close_time``, then the push ramps to zero over ``release_time`` (the bista
 after ``settle_time`` the base lifts at ``lift_speed`` by
 ``lift_distance`` and then holds still for ``hold_time``. Slip is the payload's drop relative to the base from the
 start of the lift to the end (elastic sag of the fingers included). Held: the payload is off the table at the end
-and its slip is below ``slip_limit`` (a run stops early once the slip exceeds it).
+and its slip is below ``slip_limit``. A run stops early, not held, once the slip exceeds it. The slip can fall
+back from its peak: by at most 0.8 mm for eight masses of 30 g-3 kg on the dome ribbon, run to the end of a
+0.3 s hold. So a trial stopped this way could have ended up to about that far inside the limit.
 """
 
 import math
@@ -60,7 +62,7 @@ def grasp_and_lift(ribbon: RibbonParams, chain: ChainParams, payload: PayloadPar
         for _ in range(max(1, round(duration / h))):
             fingers.step_units(h, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, motor_force=-push())
             if abs(fingers.slip) > protocol.slip_limit:
-                return                                 # dropped: the rest of the protocol cannot undo it
+                return                                 # dropped (see the module's docstring)
     run(protocol.close_time, lambda: F_close)
     t_release = fingers.time + protocol.release_time
     run(protocol.release_time, lambda: F_close * max(0.0, t_release - fingers.time) / protocol.release_time)
