@@ -29,14 +29,17 @@ DEFAULT = 10
 
 
 def pymunk_scenes(skip_fabric):
-    """The scene files of ``scenes/`` with ``finger = "pymunk"``, by name."""
-    paths = sorted((ROOT / "scenes").glob("*.toml"))
-    names = [p.stem for p in paths if 'finger = "pymunk"' in p.read_text()]
-    return [n for n in names if not (skip_fabric and n == "fabric_pick")]
+    """(name, scene) of every scene file of ``scenes/`` whose fingers are pymunk's."""
+    scenes = [(p.stem, load_scene(p)) for p in sorted((ROOT / "scenes").glob("*.toml"))]
+    return [(n, s) for n, s in scenes if s.finger == "pymunk" and not (skip_fabric and n == "fabric_pick")]
 
 
-def with_iterations(scene, count):
-    return replace(scene, chain=replace(scene.chain, iterations=count), error_estimate=False)
+def timed_run(scene, count):
+    """(summary, CPU s) of ``scene`` run in this process with ``count`` solver iterations and no error estimate."""
+    scene = replace(scene, chain=replace(scene.chain, iterations=count), error_estimate=False)
+    cpu = time.process_time()
+    summary = run_scene(scene, progress=False).summary
+    return summary, time.process_time() - cpu
 
 
 def figures(summary):
@@ -56,19 +59,13 @@ def _cell(v):
     return f"{v:.4g}"
 
 
-def table(counts, skip_fabric):
-    lines = [f"{'scene':22s} {'iterations':>10s} {'CPU s':>7s} " + " ".join(f"{k:>14s}" for k in
-                                                                            figures({}).keys())]
-    for name in pymunk_scenes(skip_fabric):
-        scene = load_scene(ROOT / "scenes" / f"{name}.toml")
+def print_table(counts, skip_fabric):
+    print(f"{'scene':22s} {'iterations':>10s} {'CPU s':>7s} " + " ".join(f"{k:>14s}" for k in figures({})))
+    for name, scene in pymunk_scenes(skip_fabric):
         for count in counts:
-            cpu = time.process_time()
-            summary = run_scene(with_iterations(scene, count), progress=False).summary
-            cpu = time.process_time() - cpu
+            summary, cpu = timed_run(scene, count)
             row = " ".join(f"{_cell(v):>14s}" for v in figures(summary).values())
-            lines.append(f"{name:22s} {count:>10d} {cpu:7.2f} {row}")
-            print(lines[-1], flush=True)
-    return lines
+            print(f"{name:22s} {count:>10d} {cpu:7.2f} {row}", flush=True)
 
 
 def cpu_pairs(low, pairs):
@@ -79,9 +76,7 @@ def cpu_pairs(low, pairs):
         runs = {low: [], DEFAULT: []}
         for k in range(pairs):
             for count in ((low, DEFAULT) if k % 2 else (DEFAULT, low)):
-                cpu = time.process_time()
-                run_scene(with_iterations(scene, count), progress=False)
-                runs[count].append(time.process_time() - cpu)
+                runs[count].append(timed_run(scene, count)[1])
         a, b = statistics.median(runs[low]), statistics.median(runs[DEFAULT])
         rows.append((name, a, b, a / b))
     return rows
@@ -94,7 +89,7 @@ def main():
     ap.add_argument("--skip-fabric", action="store_true", help="leave fabric_pick out of the table (12-25 s a run)")
     args = ap.parse_args()
     print("1. each pymunk scene's reported figures at each solver iteration count (this process, no error estimate)")
-    table(args.counts, args.skip_fabric)
+    print_table(args.counts, args.skip_fabric)
     low = min(args.counts)
     if args.pairs and low != DEFAULT:
         print(f"\n2. CPU of a run at {low} iterations against {DEFAULT}, {args.pairs} alternating pairs each")
