@@ -40,6 +40,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from orphans import adopt_orphans, reap_orphans
+
 ROOT = Path(__file__).resolve().parents[1]
 SCENES = ("pneumatic_snap", "can_grasp_release", "pneumatic_pick_tape")
 TARGETS = {"pneumatic_snap": "whole run <= 1.0 s; simulation + error estimate >= 30x real time",
@@ -240,13 +242,16 @@ def report_scene(m, baseline):
 
 def suite_time(tree):
     """(wall s, CPU s, pytest's last line) of the tree's whole test suite, as README runs it; the CPU time is that
-    of every process it ran and reaped (``RUSAGE_CHILDREN``: pytest, its workers, what the tests started)."""
+    of every process it ran (``RUSAGE_CHILDREN``: pytest, its workers, what the tests started, and the processes
+    orphaned on the way, adopted and reaped here: benchmarks/orphans.py)."""
     env = user_env(tree)
+    adopt_orphans()
     cpu0 = _children_cpu()
     start = time.perf_counter()
     done = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider"], cwd=str(tree), env=env,
                           capture_output=True, text=True, timeout=7200)
     wall = time.perf_counter() - start
+    reap_orphans()
     cpu = _children_cpu() - cpu0
     lines = done.stdout.strip().splitlines()
     for line in lines:

@@ -78,17 +78,27 @@ def main():
     ap.add_argument("--top", type=int, default=25, help="tests and modules listed (default 25)")
     ap.add_argument("pytest_args", nargs="*", help="passed to pytest after --")
     args = ap.parse_args()
+    from orphans import adopt_orphans, reap_orphans      # beside this script
+
     root = Path(__file__).resolve().parents[1]
     with tempfile.TemporaryDirectory() as folder:
         env = {**os.environ, OUT_ENV: folder,
                "PYTHONPATH": os.pathsep.join(filter(None, [str(Path(__file__).parent), os.environ.get("PYTHONPATH")]))}
+        adopt_orphans()
+        everything = _cpu(resource.RUSAGE_CHILDREN)
         start = time.perf_counter()
         done = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "suite_cpu",
                                *args.pytest_args], cwd=root, env=env)
         wall = time.perf_counter() - start
+        reap_orphans()
+        everything = _cpu(resource.RUSAGE_CHILDREN) - everything
         rows = [row for f in Path(folder).glob("*.json") for row in json.loads(f.read_text())]
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     print("\n".join(report(rows, wall, cores, args.top)))
+    beyond = everything - sum(r[2] + r[3] for r in rows)
+    print(f"every process the suite ran: CPU {everything:.1f} s; beyond the tests' rows, {beyond:.1f} s: "
+          f"pytest's start-up and collection, and processes orphaned on the way (the sweeps' forkserver workers, "
+          f"benchmarks/orphans.py), which no test's row counts")
     return done.returncode
 
 

@@ -31,9 +31,33 @@ def client_for(scheduler=None, workers=None):
             return Client(scheduler, timeout=CONNECT_TIMEOUT_S), None
         except (OSError, TimeoutError, ValueError) as exc:
             raise InterfaceError(f"--scheduler {scheduler}: cannot connect to a dask scheduler there ({exc})") from None
+    _workers_fork_from_a_server()
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
                            host="127.0.0.1", silence_logs=40)
     return Client(cluster), cluster
+
+
+START_METHOD = "forkserver"
+"""How the local cluster's worker processes start, where the platform has it and the user has not chosen
+(dask's ``distributed.worker.multiprocessing-method``). dask's default, ``spawn``, starts each worker as a new
+interpreter that imports distributed and numpy anew; ``forkserver`` imports them once, in one server process, and
+forks each worker from it (distributed preloads its own requirements there). A 2x2 sweep of the 0.2 s snap on two
+workers took 2.8 s of the machine's CPU instead of 3.9 s (three alternating runs each, benchmarks/sweep_start.py),
+the same rows."""
+
+
+def _workers_fork_from_a_server():
+    """Set :data:`START_METHOD` for the workers dask starts here, unless the user's dask configuration (its files,
+    ``DASK_DISTRIBUTED__WORKER__MULTIPROCESSING_METHOD``) names a method: theirs is kept."""
+    import multiprocessing
+
+    import dask.config
+
+    key = "distributed.worker.multiprocessing-method"
+    if START_METHOD not in multiprocessing.get_all_start_methods():
+        return
+    if dask.config.get(key, default=None, config=dask.config.collect()) is None:
+        dask.config.set({key: START_METHOD})
 
 
 def _probe(address):

@@ -186,14 +186,17 @@ def _pull_out(mu):
     f = PymunkFingers(RIBBON_PNEUMATIC_DOME, ChainParams(pad_friction=mu), payload=HOLDABLE, table=TableParams(),
                       pull=PullTest(t_start=0.5, rate=2.0))
     F = -2.0 * f.geom.snap_point()[0]
+
+    def step(push):          # held over the 1 ms step: the compiled sub-step loop (plant_models/grasp.py says why)
+        f.step_units(1e-3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, motor_force=-push)
     while f.time < 0.2 - 1e-9:
-        f.step(1e-3, lambda w, wd: F * min(1.0, (0.2 - f.time) / 0.05))
+        step(F * min(1.0, (0.2 - f.time) / 0.05))
     f.lift(0.05)
     while f.time < 0.4 - 1e-9:
-        f.step(1e-3, lambda w, wd: 0.0)
+        step(0.0)
     f.lift(0.0)
     while f.pull_out is None and f.time < 3.0:
-        f.step(1e-3, lambda w, wd: 0.0)
+        step(0.0)
     return f.pull_out
 
 

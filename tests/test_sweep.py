@@ -124,6 +124,30 @@ def test_local_cluster_sweep_records_a_failed_sample_and_goes_on(tmp_path):
     assert not journal_path(out).exists()
 
 
+@pytest.mark.parametrize("users, expect", [(None, "forkserver"), ("spawn", "spawn"), ("fork", "fork")])
+def test_local_workers_fork_from_a_server_unless_the_user_chose_a_method(monkeypatch, users, expect):
+    # forkserver where the platform has it (here: Linux); a method named in the user's dask configuration, here its
+    # environment variable, is kept, dask's own default (spawn) included when the user names it
+    import copy
+
+    import dask.config
+
+    from cosim import sweep_cluster
+
+    key, variable = "distributed.worker.multiprocessing-method", "DASK_DISTRIBUTED__WORKER__MULTIPROCESSING_METHOD"
+    saved = copy.deepcopy(dask.config.config)
+    monkeypatch.delenv(variable, raising=False)
+    if users is not None:
+        monkeypatch.setenv(variable, users)
+    try:
+        dask.config.refresh()                      # the defaults (distributed's: spawn) and the user's variable
+        sweep_cluster._workers_fork_from_a_server()
+        assert dask.config.get(key) == expect
+    finally:
+        dask.config.config.clear()
+        dask.config.config.update(saved)
+
+
 def test_an_interrupted_sweep_resumes_without_redoing_finished_samples(tmp_path):
     # 24 samples of a 0.2 s scene, interrupted once two are journaled: with 6, the other four (tens of ms each) could
     # finish before the signal arrived, which then met the results being written
