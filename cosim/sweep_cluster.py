@@ -38,12 +38,14 @@ def client_for(scheduler=None, workers=None):
 
 
 START_METHOD = "forkserver"
-"""How the local cluster's worker processes start, where the platform has it and the user has not chosen
-(dask's ``distributed.worker.multiprocessing-method``). dask's default, ``spawn``, starts each worker as a new
-interpreter that imports distributed and numpy anew; ``forkserver`` imports them once, in one server process, and
-forks each worker from it (distributed preloads its own requirements there). A 2x2 sweep of the 0.2 s snap on two
-workers took 2.8 s of the machine's CPU instead of 3.9 s (three alternating runs each, benchmarks/sweep_start.py),
-the same rows."""
+"""How the local cluster's worker processes start, where the platform has it and the user has not chosen (dask's
+``distributed.worker.multiprocessing-method``). dask's default, ``spawn``, starts each worker as a new interpreter
+that imports distributed and numpy anew; ``forkserver`` imports them once, in one server process, and forks each
+worker from it (distributed preloads its own requirements there). A 2x2 sweep of the 0.2 s snap on two workers
+(results.csv the same but each sample's wall_s, worker and finished_utc): 2.44 s and 2.83 s of CPU instead of 2.77 s
+and 3.48 s (1.14x and 1.23x less; medians of two runs of benchmarks/sweep_start.py, 5 and 8 alternating sweeps
+each), in the same wall time within the noise (0.95x and 1.03x: on two cores the spawned workers import side by
+side, the server imports alone first)."""
 
 
 def _workers_fork_from_a_server():
