@@ -52,15 +52,19 @@ def build_parser(verb=None):
 
 def main(argv=None):
     """Run one verb; its exit status. Called without ``argv``, as the `hcm` program, it also sets the process's
-    BLAS to one thread (cosim/blas.py) and its garbage collector up for a command (cosim/collector.py)."""
-    if argv is None:
+    BLAS to one thread (cosim/blas.py) and its garbage collector up for a command (cosim/collector.py), and for
+    `hcm run` forks the plot worker before it parses the line. A caller's process, perhaps large, forks it only
+    when a run takes it: tests/test_bad_inputs.py's refused lines, in process, spent 1.4-1.5 s of CPU in forked
+    workers before, 0.9-1.0 s (its other commands) after."""
+    program = argv is None
+    if program:
         blas.single_threaded()           # before anything imports numpy (cosim/blas.py)
         collector.program_starts()
         argv = sys.argv[1:]
     if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
         signal.signal(signal.SIGTERM, _terminate)
     verb = next((a for a in argv if not a.startswith("-")), None)
-    early = verb == "run" and "--no-plot" not in argv
+    early = program and verb == "run" and "--no-plot" not in argv
     if early:
         from cosim import plot_worker
         plot_worker.start_early()        # before the parser and the verb's imports: the plot's imports start sooner

@@ -6,6 +6,8 @@ import subprocess
 import sys
 import textwrap
 
+import pytest
+
 PNG = b"\x89PNG\r\n\x1a\n"
 
 SCRIPT = textwrap.dedent("""
@@ -93,6 +95,27 @@ def test_an_early_worker_is_taken_by_the_run_or_stopped_and_reaped():
                            cwd=str(root))
         assert r.returncode == 0, r.stderr
         assert r.stdout.split() == ["True", "True", code]
+
+
+def test_only_the_hcm_program_forks_its_worker_before_it_parses(monkeypatch, capsys):
+    # a caller of cosim.cli.main(argv) (a script, these tests) keeps its process unforked until a run takes a worker;
+    # `hcm` itself (no argv: sys.argv) forks it before parsing `run`'s line
+    from cosim import cli, plot_worker
+
+    started = []
+    monkeypatch.setattr(plot_worker, "start_early", lambda: started.append(True))
+    monkeypatch.setattr(cli.blas, "single_threaded", lambda: None)           # the program's process-wide set-up
+    monkeypatch.setattr(cli.collector, "program_starts", lambda: None)
+    monkeypatch.setattr(cli.collector, "program_ends", lambda: None)
+    line = ["run", "no_such_scene.toml"]                                     # no --out: refused by the parser
+    with pytest.raises(SystemExit):
+        cli.main(line)
+    assert started == []
+    monkeypatch.setattr(sys, "argv", ["hcm", *line])
+    with pytest.raises(SystemExit):
+        cli.main()
+    assert started == [True]
+    capsys.readouterr()
 
 
 IMPORT = textwrap.dedent("""
