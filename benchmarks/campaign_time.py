@@ -5,25 +5,22 @@ budget of issue 10. Prints wall and CPU seconds of each and their ratio to the b
     python3 benchmarks/campaign_time.py
 """
 
-import resource
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+from orphans import children_cpu
+
 ROOT = Path(__file__).resolve().parents[1]
 BUDGET_S = 300.0
 
 
 def timed(argv):
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    start = time.perf_counter()
+    cpu, start = children_cpu(), time.perf_counter()
     done = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True)
-    wall = time.perf_counter() - start
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-    return wall, cpu, done
+    return time.perf_counter() - start, children_cpu() - cpu, done
 
 
 def main():

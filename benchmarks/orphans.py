@@ -1,4 +1,4 @@
-"""Counting the CPU of processes that outlive their parents, for the suite's CPU figures (scene_speed, suite_cpu).
+"""The CPU of the processes a benchmark ran (:func:`children_cpu`), those that outlive their parents included.
 
 ``getrusage(RUSAGE_CHILDREN)`` counts the children a process has reaped, and theirs. A process orphaned before it
 exits is reaped by init instead, and its CPU is counted nowhere: the forkserver that `hcm sweep`'s local cluster
@@ -7,9 +7,16 @@ A benchmark that makes itself their reaper (Linux's ``PR_SET_CHILD_SUBREAPER``) 
 
 import ctypes
 import os
+import resource
 import time
 
 PR_SET_CHILD_SUBREAPER = 36
+
+
+def children_cpu():
+    """CPU seconds (user + system) of every child this process has reaped, and of theirs."""
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
 
 
 def adopt_orphans():

@@ -21,7 +21,6 @@ import argparse
 import csv
 import json
 import os
-import resource
 import statistics
 import subprocess
 import sys
@@ -29,6 +28,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from orphans import children_cpu
 from plant_models.grasp import RIBBON_PNEUMATIC_DOME
 from plant_models.pymunk_finger import ChainParams, PymunkFingers
 from plant_models.ribbon import RIBBON_MOTOR, RIBBON_PNEUMATIC
@@ -49,20 +49,15 @@ def export(rev, into):
     return Path(into)
 
 
-def _children_cpu():
-    r = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return r.ru_utime + r.ru_stime
-
-
 def run_scene(tree, scene, out, profile=None):
     """`hcm run scene` from ``tree`` (its own code first on the path): ((wall s, CPU s) of the command, summary,
     columns). CPU seconds are the fairer figure on a loaded machine: wall time there is mostly waiting."""
     env = {**os.environ, "PYTHONPATH": str(tree)}
     cmd = [sys.executable] + (["-m", "cProfile", "-o", str(profile)] if profile else []) + [
         "-m", "cosim.cli", "run", str(scene), "--out", str(out), "--no-progress"]
-    t0, c0 = time.perf_counter(), _children_cpu()
+    t0, c0 = time.perf_counter(), children_cpu()
     subprocess.run(cmd, cwd=tree, env=env, check=True, capture_output=True)
-    wall = (time.perf_counter() - t0, _children_cpu() - c0)
+    wall = (time.perf_counter() - t0, children_cpu() - c0)
     summary = json.loads((out / "summary.json").read_text())
     with open(out / "timeseries.csv", newline="") as fh:
         rows = list(csv.reader(fh))

@@ -40,7 +40,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from orphans import adopt_orphans, reap_orphans
+from orphans import adopt_orphans, children_cpu, reap_orphans
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENES = ("pneumatic_snap", "can_grasp_release", "pneumatic_pick_tape")
@@ -246,13 +246,13 @@ def suite_time(tree):
     orphaned on the way, adopted and reaped here: benchmarks/orphans.py)."""
     env = user_env(tree)
     adopt_orphans()
-    cpu0 = _children_cpu()
+    cpu0 = children_cpu()
     start = time.perf_counter()
     done = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider"], cwd=str(tree), env=env,
                           capture_output=True, text=True, timeout=7200)
     wall = time.perf_counter() - start
     reap_orphans()
-    cpu = _children_cpu() - cpu0
+    cpu = children_cpu() - cpu0
     lines = done.stdout.strip().splitlines()
     for line in lines:
         if line.startswith("FAILED "):
@@ -263,13 +263,6 @@ def suite_time(tree):
             f.write(done.stdout + "\n--- stderr ---\n" + done.stderr)
         print(f"  {tree.name}: the suite's whole output is in {path}", flush=True)
     return wall, cpu, lines[-1].strip("= ") if lines else f"exit {done.returncode}"
-
-
-def _children_cpu():
-    import resource
-
-    r = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return r.ru_utime + r.ru_stime
 
 
 def suite_pairs(trees, pairs, say):

@@ -12,7 +12,6 @@ the orphans (benchmarks/orphans.py) before it reads ``getrusage(RUSAGE_CHILDREN)
 
 import argparse
 import os
-import resource
 import statistics
 import subprocess
 import sys
@@ -24,14 +23,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
 from numerics_helpers import short_snap_scene  # noqa: E402
-from orphans import adopt_orphans, reap_orphans  # noqa: E402
+from orphans import adopt_orphans, children_cpu, reap_orphans  # noqa: E402
 
 METHODS = ("spawn", "forkserver")
-
-
-def children_cpu():
-    r = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return r.ru_utime + r.ru_stime
 
 
 def timed_sweep(scene, out, method):
