@@ -33,6 +33,7 @@ ratio. The kernels' first compilation is not timed: every tree is warmed once fi
 import argparse
 import json
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -243,15 +244,23 @@ def report_scene(m, baseline):
 def suite_time(tree):
     """(wall s, CPU s, pytest's last line) of the tree's whole test suite, as README runs it; the CPU time is that
     of every process it ran (``RUSAGE_CHILDREN``: pytest, its workers, what the tests started, and the processes
-    orphaned on the way, adopted and reaped here: benchmarks/orphans.py)."""
+    orphaned on the way, adopted and reaped here: benchmarks/orphans.py).
+
+    Each run writes its tests' files to a folder of its own (``--basetemp``), and its time includes deleting that
+    folder. Run as README runs it, pytest keeps the folders of its last three sessions and deletes an older one at
+    the end of each session, alone (a session that made a fresh environment: about 1.4 s of wall time). Alternating
+    on the shared folders, a tree would pay to delete the other tree's files; here each pays for its own."""
     env = user_env(tree)
     adopt_orphans()
     cpu0 = children_cpu()
-    start = time.perf_counter()
-    done = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider"], cwd=str(tree), env=env,
-                          capture_output=True, text=True, timeout=7200)
-    wall = time.perf_counter() - start
-    reap_orphans()
+    with tempfile.TemporaryDirectory(prefix=f"scene_speed_suite_{tree.name}_") as tmp:
+        start = time.perf_counter()
+        done = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+                               f"--basetemp={Path(tmp) / 'basetemp'}"], cwd=str(tree), env=env,
+                              capture_output=True, text=True, timeout=7200)
+        shutil.rmtree(Path(tmp) / "basetemp", ignore_errors=True)
+        wall = time.perf_counter() - start
+        reap_orphans()
     cpu = children_cpu() - cpu0
     lines = done.stdout.strip().splitlines()
     for line in lines:

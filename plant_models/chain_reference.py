@@ -16,7 +16,6 @@ the tests). Nothing here uses pymunk: only the chain's definition (``ChainGeomet
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from plant_models.errors import PlantNumericalError
 from plant_models.pymunk_finger import ChainGeometry, ChainParams
@@ -141,6 +140,8 @@ class ChainReference:
         ``force_law(t, w, w_dot) -> (F, dF/dw, dF/dw_dot)``: the push at the middle (N along +w). ``stop_below``:
         stop when the middle deflection falls below this w (m).
         """
+        from scipy.integrate import solve_ivp      # here, not at import: scipy.integrate costs 0.3 s, only to integrate
+
         N = self.geom.N
         if x0 is None:
             x0 = np.concatenate([self.theta_open, np.zeros(N)])

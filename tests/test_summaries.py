@@ -6,7 +6,6 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 
@@ -101,7 +100,6 @@ def test_plot_legends_and_labels_cover_no_trace():
     assert "snap in" in fig._suptitle.get_text()
     labels = [t.get_text() for t in fig.axes[-1].get_legend().get_texts()]
     assert "grasp starts (leaves the open well)" in labels and "closed (pad contact)" in labels
-    plt.close(fig)
 
 
 class FakeRun:
