@@ -10,7 +10,8 @@ factor of real time, best and median of the runs. For the demo, the same figure 
 worker imports matplotlib on the same two cores while the run and its twin simulate. Each absolute target is read
 on the median (the whole run's and the simulation's), the suite on the median of its ``--suite-pairs`` pairs of
 whole suites (baseline and this checkout, the order alternating from pair to pair), each with its wall time and
-the CPU time of every process it ran (the machine's other tenants move the first more than the second).
+the CPU time of every process it ran (the machine's other tenants move the first more than the second); each
+suite writes its tests' files to a folder of its own and its time includes deleting them (``suite_time``).
 
 The simulation plus error estimate is also timed side by side, in process: ``run_scene(scene)`` in a fresh
 interpreter of each tree (what a script or a tuning loop waits for on its first run: the plant's building, the
