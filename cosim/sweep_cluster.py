@@ -21,17 +21,19 @@ is refused at once, an unreachable host fails after this, not after dask's 30 s 
 def client_for(scheduler=None, workers=None):
     """A dask Client: to ``scheduler`` (an address), or to a new LocalCluster of ``workers`` processes (default: one
     per core), one thread each (the plant is single-threaded), no dashboard. Returns (client, cluster or None)."""
-    from distributed import Client, LocalCluster
-
     from cosim.errors import InterfaceError
 
     if scheduler is not None:
+        from distributed import Client
         try:
             _probe(scheduler)
             return Client(scheduler, timeout=CONNECT_TIMEOUT_S), None
         except (OSError, TimeoutError, ValueError) as exc:
             raise InterfaceError(f"--scheduler {scheduler}: cannot connect to a dask scheduler there ({exc})") from None
-    _workers_fork_from_a_server()
+    if _workers_fork_from_a_server():
+        _start_server()                          # before distributed's import here: the two import side by side
+    from distributed import Client, LocalCluster
+
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
                            host="127.0.0.1", silence_logs=40)
     return Client(cluster), cluster
@@ -50,16 +52,36 @@ side, the server imports alone first)."""
 
 def _workers_fork_from_a_server():
     """Set :data:`START_METHOD` for the workers dask starts here, unless the user's dask configuration (its files,
-    ``DASK_DISTRIBUTED__WORKER__MULTIPROCESSING_METHOD``) names a method: theirs is kept."""
+    ``DASK_DISTRIBUTED__WORKER__MULTIPROCESSING_METHOD``) names a method: theirs is kept. Returns whether it set it."""
     import multiprocessing
 
     import dask.config
 
     key = "distributed.worker.multiprocessing-method"
     if START_METHOD not in multiprocessing.get_all_start_methods():
-        return
-    if dask.config.get(key, default=None, config=dask.config.collect()) is None:
-        dask.config.set({key: START_METHOD})
+        return False
+    if dask.config.get(key, default=None, config=dask.config.collect()) is not None:
+        return False
+    dask.config.set({key: START_METHOD})
+    return True
+
+
+SERVER_PRELOAD = ("distributed", "numpy")
+"""What the forkserver imports before it forks the first worker: distributed (with its requirements) and numpy, as
+distributed has it preload when it starts the server itself."""
+
+
+def _start_server():
+    """Start the forkserver now, with :data:`SERVER_PRELOAD`. dask starts it with the first worker, after this
+    process has imported distributed; started first, the server imports beside this process. A 2x2 sweep of the
+    0.2 s snap on two workers: 1.68-2.10 s instead of 1.89-2.54 s, the same CPU (medians of three runs of eight
+    alternating sweeps, `benchmarks/sweep_start.py --baseline`), results.csv the same but each sample's wall_s, worker
+    and finished_utc."""
+    import multiprocessing
+    import multiprocessing.forkserver
+
+    multiprocessing.get_context("forkserver").set_forkserver_preload(list(SERVER_PRELOAD))
+    multiprocessing.forkserver.ensure_running()
 
 
 def _probe(address):

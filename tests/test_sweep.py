@@ -141,11 +141,36 @@ def test_local_workers_fork_from_a_server_unless_the_user_chose_a_method(monkeyp
         monkeypatch.setenv(variable, users)
     try:
         dask.config.refresh()                      # the defaults (distributed's: spawn) and the user's variable
-        sweep_cluster._workers_fork_from_a_server()
+        assert sweep_cluster._workers_fork_from_a_server() is (users is None)    # True: it set the method
         assert dask.config.get(key) == expect
     finally:
         dask.config.config.clear()
         dask.config.config.update(saved)
+
+
+SERVER_FIRST = """
+import sys
+import multiprocessing.forkserver
+from cosim import sweep_cluster
+
+def started():
+    print("distributed" in sys.modules)
+    raise SystemExit(0)
+
+multiprocessing.forkserver.ensure_running = started
+sweep_cluster.client_for(workers=1)
+print("no server started")
+"""
+
+
+def test_the_local_clusters_forkserver_starts_before_this_process_imports_distributed():
+    # cosim/sweep_cluster.py's _start_server: the server imports distributed and numpy beside the sweep's own import
+    # of distributed, not after it (as dask would start it, with the first worker)
+    env = {k: v for k, v in os.environ.items() if k != "DASK_DISTRIBUTED__WORKER__MULTIPROCESSING_METHOD"}
+    done = subprocess.run([sys.executable, "-c", SERVER_FIRST], cwd=ROOT, env=env, capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["False"]
 
 
 def test_an_interrupted_sweep_resumes_without_redoing_finished_samples(tmp_path):
