@@ -46,8 +46,8 @@ that imports distributed and numpy anew; ``forkserver`` imports them once, in on
 worker from it (distributed preloads its own requirements there). A 2x2 sweep of the 0.2 s snap on two workers
 (results.csv the same but each sample's wall_s, worker and finished_utc): 2.44 s and 2.83 s of CPU instead of 2.77 s
 and 3.48 s (1.14x and 1.23x less; medians of two runs of benchmarks/sweep_start.py, 5 and 8 alternating sweeps
-each), in the same wall time within the noise (0.95x and 1.03x: on two cores the spawned workers import side by
-side, the server imports alone first)."""
+each), in the same wall time within the noise (0.95x and 1.03x: on two cores the spawned workers imported side by
+side, the server alone, after this process; it now starts first and imports beside it, :func:`_start_server`)."""
 
 
 def _workers_fork_from_a_server():
@@ -77,10 +77,9 @@ def _start_server():
     0.2 s snap on two workers: 1.68-2.10 s instead of 1.89-2.54 s, the same CPU (medians of three runs of eight
     alternating sweeps, `benchmarks/sweep_start.py --baseline`), results.csv the same but each sample's wall_s, worker
     and finished_utc."""
-    import multiprocessing
     import multiprocessing.forkserver
 
-    multiprocessing.get_context("forkserver").set_forkserver_preload(list(SERVER_PRELOAD))
+    multiprocessing.forkserver.set_forkserver_preload(list(SERVER_PRELOAD))
     multiprocessing.forkserver.ensure_running()
 
 
