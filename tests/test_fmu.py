@@ -360,10 +360,6 @@ def test_fmu_runs_in_a_fresh_environment_after_the_documented_install(fmu, direc
     assert "fmi2EnterInitializationMode failed" in third["error"]
     errors = [m for status, cat, m in third["log"] if status == 3 and cat == "logStatusError"]
     assert errors and "No module named 'pymunk'" in errors[0] and "'pymunk>=6.6,<8'" in errors[0], third["log"]
-    # passed: the environment (about 280 MB, 2,700 files) goes now, beside the other worker's tests, not in pytest's
-    # clean-up of old session folders, which runs alone at the end of a later session (about 1.4 s of its wall time);
-    # a failure keeps it to look into
-    shutil.rmtree(tmp_path / "env")
 
 
 def _fmpy_slave(fmu, unzipdir, instance_name):
