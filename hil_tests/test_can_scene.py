@@ -21,6 +21,7 @@ def test_bench_grasps_holds_without_energy_and_releases(run_scene):
     assert abs(hold["air_mass_mg"]) < 1e-9 * s["energy"]["air_mass_used_mg"]
     assert s["gap"]["closed_mm"] is None              # released: open at the end
     assert s["can"]["firmware_state"] == "OPEN" and s["can"]["firmware_fault"] == "NONE"
+    assert (out / "plot.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_can_log_reads_back_frame_for_frame_and_matches_the_statistics(run_scene):
@@ -35,12 +36,9 @@ def test_can_log_reads_back_frame_for_frame_and_matches_the_statistics(run_scene
     assert all(b.timestamp >= a.timestamp for a, b in zip(frames, frames[1:]))
 
 
-def test_same_seed_gives_a_byte_identical_can_log(run_scene, tmp_path):
+def test_same_seed_gives_a_byte_identical_can_log(run_scene):
     _, first = run_scene(SCENE)
-    text = SCENE.read_text().replace("duration_s = 3.6", "duration_s = 3.6\n")   # another cache key, same scene
-    again = tmp_path / "again.toml"
-    again.write_text(text)
-    _, second = run_scene(again)
+    _, second = run_scene(SCENE, "--no-plot")          # a second run (its plot is the first's), the same log
     assert (first / "can.asc").read_bytes() == (second / "can.asc").read_bytes()
 
 

@@ -44,11 +44,12 @@ def test_demo_outputs_are_complete_and_finite(run_scene):
 
 
 def test_below_threshold_does_not_snap(run_scene):
-    s, _ = run_scene(SCENES / "pneumatic_below_threshold.toml")
+    s, out = run_scene(SCENES / "pneumatic_below_threshold.toml")
     assert s["snap"] == {"triggered": False, "t_start_s": None, "duration_ms": None, "pressure_kPa": None,
                          "t_snap_pressure_s": None}
     assert s["model"]["supply_pressure_kPa"] < s["model"]["snap_pressure_kPa"]
     assert s["hold"] is None
+    assert (out / "plot.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"     # the plot of a run that does not snap
 
 
 @pytest.mark.parametrize("factor, snaps", [(0.92, False), (1.08, True)])
@@ -62,5 +63,5 @@ def test_supply_brackets_the_models_snap_pressure(run_scene, tmp_path_factory, f
     text = text.replace("duration_s = 0.6", "duration_s = 0.42")
     scene = tmp_path_factory.mktemp("scene") / f"bracket_{factor}.toml"
     scene.write_text(text)
-    s, _ = run_scene(scene)
+    s, _ = run_scene(scene, "--no-plot")     # the plots of a run that snaps and one that does not: the two above
     assert s["snap"]["triggered"] is snaps

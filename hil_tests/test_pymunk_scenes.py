@@ -24,7 +24,7 @@ def test_motor_finger_closes_drive_limited_under_the_sourced_drive(run_scene):
     from plant_models.pymunk_finger import ChainParams, drive_snap
     from plant_models.ribbon import RIBBON_MOTOR
 
-    s, _ = run_scene(SCENES / "motor_snap.toml")
+    s, out = run_scene(SCENES / "motor_snap.toml")
     assert s["snap"]["triggered"] is True
     assert s["model"]["mirrored"] is True and s["model"]["fingers_simulated"] == 1   # symmetric: one, mirrored
     duration = s["snap"]["duration_ms"]
@@ -35,17 +35,19 @@ def test_motor_finger_closes_drive_limited_under_the_sourced_drive(run_scene):
     assert duration == pytest.approx(alone.duration * 1e3, abs=1.0)
     est = s["numerics"]["error_estimate"]
     assert est["triggered_agrees"] and est["snap_duration_ms"] < 1.0    # the number is resolved, not noise
+    assert (out / "plot.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_the_real_tape_roll_is_not_held(run_scene):
     """Known gap. A real 44 g roll (51.9 mm, paper IV.B/Fig. 5F) is wider than the pads' gap at the chord
     (45.6 mm): the pads meet it on the open side of the saddle and the flat-EI fingers spring back open."""
-    s, _ = run_scene(SCENES / "pneumatic_pick_tape.toml")
+    s, out = run_scene(SCENES / "pneumatic_pick_tape.toml")
     p = s["payload"]
     assert s["model"]["mirrored"] is False and s["model"]["fingers_simulated"] == 2
     assert p["mass_g"] == 44.0 and p["held"] is False
     assert s["gap"]["closed_mm"] is None                          # the fingers ended open
     assert p["slip_mm"] == pytest.approx(20.0, abs=1.0)           # the roll stayed on the table: the lift's 20 mm
+    assert (out / "plot.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def _holdable_tape_scene(tmp_path, mass_g=None, duration_s=1.2):
@@ -89,29 +91,32 @@ def test_capacity_brackets_held_and_not_held(tmp_path):
     assert s["payload"]["held"] is True and s["payload"]["mass_g"] == pytest.approx(cap)
 
 
-@pytest.mark.parametrize("scene, paper_N", [("rigid_hold_d40", (2.0, 4.5)), ("rigid_hold_coin", (0.41, 0.41)),
-                                            ("rigid_hold_disc", (0.87, 0.87))])
-def test_rigid_holding_force_at_d40_is_a_known_gap(run_scene, scene, paper_N):
+@pytest.mark.parametrize("scene, paper_N, extra", [("rigid_hold_d40", (2.0, 4.5), ()),
+                                                   ("rigid_hold_coin", (0.41, 0.41), ("--no-plot",)),
+                                                   ("rigid_hold_disc", (0.87, 0.87), ("--no-plot",))])
+def test_rigid_holding_force_at_d40_is_a_known_gap(run_scene, scene, paper_N, extra):
     """Known gap (paper III.A, Fig. 1F: 2.0-4.5 N at D = 40 mm; coin 0.41 N, disc 0.87 N). At D = 40 mm the planar
     pair, closed by the servo's crank, springs back open or squeezes the object out before the pull begins: the
     pull-out force is 0 (docs/pymunk_finger.md gives the numbers: with the 10 deg tilt the pads meet these objects
     3.5-10 mm on the open side of the chord; the missing mechanism is the 3D lateral-torsional closed state)."""
-    s, _ = run_scene(SCENES / f"{scene}.toml")
+    s, out = run_scene(SCENES / f"{scene}.toml", *extra)     # the three plot the same panels and events: d40 draws
     hold = s["hold"]
     assert hold["pull_start_s"] == 1.2 and hold["pulled_out"] is True
     assert hold["pull_out_N"] == 0.0 and hold["pull_max_N"] == 0.0
     assert hold["pull_out_N"] < 0.7 * paper_N[0]                  # far outside the paper's value (and its 30 %)
     assert s["payload"]["held"] is False
+    assert (out / "plot.png").is_file() == (not extra)            # --no-plot draws none
 
 
 def test_fabric_pick_lifts_the_top_sheet_only(run_scene):
     """Prediction (paper IV.A: the top sheet only, about 80 % of trials; fabrics hold 0.5-1.3 N, Fig. 3A): the
     crank-closed fingers pinch a fold of the top cotton sheet, lift it off the stack of three and hold it against
     the pull. Nothing in the fabric or the drive was fitted to these numbers (docs/parameters.md)."""
-    s, _ = run_scene(SCENES / "fabric_pick.toml")
+    s, out = run_scene(SCENES / "fabric_pick.toml")
     f = s["fabric"]
     assert f["sheets"] == 3 and f["sheets_lifted"] == 1 and f["top_sheet_only"] is True
     assert 0.5 <= f["pull_out_N"] <= 1.3
     assert f["pull_out_N"] == s["hold"]["pull_out_N"]
     assert s["hold"]["run_ended_at_pull_out"] is True and s["run"]["sim_time_s"] == s["hold"]["t_pull_out_s"]
     assert s["payload"] is None                                   # the fabric reports in summary.fabric only
+    assert (out / "plot.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -33,7 +33,8 @@ def test_a_scene_written_by_the_campaign_replays_with_hcm_run(tmp_path):
     """The report's scene file is a scene: `hcm run` reproduces the case's snap from it."""
     out = tmp_path / "v"
     assert hcm("verify", "--only", "snap.trigger", "--out", str(out)).returncode == 0
-    r = hcm("run", str(out / "snap.trigger" / "scene.toml"), "--out", str(tmp_path / "run"))
+    # --no-plot: a CAN scene's plot is drawn by test_can_scene's can_grasp_release and by this case's own report
+    r = hcm("run", str(out / "snap.trigger" / "scene.toml"), "--out", str(tmp_path / "run"), "--no-plot")
     assert r.returncode == 0, r.stderr
     s = json.loads((tmp_path / "run" / "summary.json").read_text())
     case = json.loads((out / "snap.trigger" / "figures.json").read_text())
