@@ -68,8 +68,9 @@ def _holdable_tape_scene(tmp_path, mass_g=None, duration_s=1.2):
 
 def test_what_if_roll_is_held_and_a_heavy_one_slips(run_scene, tmp_path):
     """Machinery: on the what-if scene the 44 g roll is held without energy and a 3 kg one slips."""
-    s, _ = run_scene(_holdable_tape_scene(tmp_path))
+    s, out = run_scene(_holdable_tape_scene(tmp_path))
     assert s["payload"]["held"] is True and abs(s["payload"]["slip_mm"]) < 1.0
+    assert (out / "plot.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert s["hold"]["energy_J"] == 0.0 and s["hold"]["air_mass_mg"] == 0.0
     heavy, _ = run_scene(_holdable_tape_scene(tmp_path, mass_g=3000.0))
     assert heavy["payload"]["held"] is False and abs(heavy["payload"]["slip_mm"]) > 1.0

@@ -101,6 +101,7 @@ def test_cycle_scene_summary_lists_every_cycle(tmp_path):
     assert r.returncode == 0, r.stderr
     cycles = json.loads((tmp_path / "o" / "summary.json").read_text())["cycles"]
     assert [c["t_grasp_s"] for c in cycles] == [0.1, 0.6, 1.1]
+    assert (tmp_path / "o" / "plot.png").read_bytes()[:8] == PNG
     assert all(c["reopened"] and c["hold_energy_J"] == 0.0 and c["grasp_ms"] > 0 for c in cycles)
     assert set(cycles[0]) >= {"t_grasp_s", "grasp_ms", "snap_ms", "t_release_s", "release_ms", "open_mm",
                               "closed_mm", "hold_energy_J"}
