@@ -67,8 +67,11 @@ def _workers_fork_from_a_server():
 
 
 SERVER_PRELOAD = ("distributed", "numpy")
-"""What the forkserver imports before it forks the first worker: distributed (with its requirements) and numpy, as
-distributed has it preload when it starts the server itself."""
+"""What the forkserver imports before it forks the first worker: distributed (dask, msgpack, cloudpickle, tornado
+and toolz come with it) and numpy, which the plant's workers use. distributed, starting the server itself
+(``distributed.utils.get_mp_context``), would also preload pandas and lz4 where they are installed; a sweep's worker
+needs neither, and one that did would import it itself. Once this server runs, distributed's own
+``set_forkserver_preload`` changes nothing in it."""
 
 
 def _start_server():
