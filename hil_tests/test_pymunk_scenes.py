@@ -100,7 +100,8 @@ def test_rigid_holding_force_at_d40_is_a_known_gap(run_scene, scene, paper_N, ex
     pair, closed by the servo's crank, springs back open or squeezes the object out before the pull begins: the
     pull-out force is 0 (docs/pymunk_finger.md gives the numbers: with the 10 deg tilt the pads meet these objects
     3.5-10 mm on the open side of the chord; the missing mechanism is the 3D lateral-torsional closed state)."""
-    s, out = run_scene(SCENES / f"{scene}.toml", *extra)     # the three plot the same panels and events: d40 draws
+    # coin and disc draw the same panels and events as d40, whose run draws the plot: they run --no-plot
+    s, out = run_scene(SCENES / f"{scene}.toml", *extra)
     hold = s["hold"]
     assert hold["pull_start_s"] == 1.2 and hold["pulled_out"] is True
     assert hold["pull_out_N"] == 0.0 and hold["pull_max_N"] == 0.0
